@@ -1,0 +1,29 @@
+"""Package set-up of fes_tools (ament_python)."""
+
+from glob import glob
+
+from setuptools import find_packages, setup
+
+package_name = 'fes_tools'
+
+setup(
+    name=package_name,
+    version='0.1.0',
+    packages=find_packages(exclude=['test']),
+    data_files=[
+        ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
+        ('share/' + package_name, ['package.xml']),
+        ('share/' + package_name + '/config', glob('config/*.yaml')),
+    ],
+    install_requires=['setuptools'],
+    zip_safe=True,
+    maintainer='FES walking maintainers',
+    maintainer_email='maintainers@fes-walking.invalid',
+    description='Shared ROS tooling of the FES suite: QoS and topic names, MCAP bag recorder and player, process launcher, run reports.',
+    license='Apache-2.0',
+    tests_require=['pytest'],
+    entry_points={
+        'console_scripts': [
+        ],
+    },
+)

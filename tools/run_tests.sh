@@ -1,0 +1,12 @@
+#!/usr/bin/env bash
+# Run every test of the suite with the project's DDS settings (sourced by `make test`).
+# A per-run ROS_DOMAIN_ID keeps parallel runs from talking to each other.
+set -uo pipefail
+ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+cd "$ROOT"
+export ROS_DOMAIN_ID="${ROS_DOMAIN_ID:-$(( (RANDOM % 100) + 1 ))}"
+export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
+export FASTRTPS_DEFAULT_PROFILES_FILE="$ROOT/config/dds/fastdds_profile.xml"
+export PYTHONDONTWRITEBYTECODE=1
+echo "[tests] ROS_DOMAIN_ID=$ROS_DOMAIN_ID"
+python -m pytest -p no:cacheprovider src/*/test tests "$@"
