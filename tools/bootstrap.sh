@@ -69,10 +69,12 @@ fi
 SRC_SUM="$(find src -type f -not -path '*/__pycache__/*' -not -name '*.pyc' -print0 | sort -z | xargs -0 sha256sum | sha256sum | cut -d' ' -f1)"
 if [ "$(cat "$STAMPS/build" 2>/dev/null || true)" != "$SRC_SUM" ] || [ ! -f install/setup.bash ]; then
   log "colcon build"
+  exec 9>"$STAMPS/build.lock"
+  flock 9
   (
     export PATH="$VENV/bin:$PATH" VIRTUAL_ENV="$VENV"
     export AMENT_PREFIX_PATH="$VENV" CMAKE_PREFIX_PATH="$VENV"
-    "$VENV/bin/colcon" --log-base log build --base-paths src --build-base build --install-base install \
+    "$VENV/bin/colcon" --log-base log build --symlink-install --base-paths src --build-base build --install-base install \
       --cmake-args -DPython3_EXECUTABLE="$VENV/bin/python" -DBUILD_TESTING=OFF
   )
   echo "$SRC_SUM" > "$STAMPS/build"

@@ -9,4 +9,4 @@ export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
 export FASTRTPS_DEFAULT_PROFILES_FILE="$ROOT/config/dds/fastdds_profile.xml"
 export PYTHONDONTWRITEBYTECODE=1
 echo "[tests] ROS_DOMAIN_ID=$ROS_DOMAIN_ID"
-python -m pytest -p no:cacheprovider src/*/test tests "$@"
+python -m pytest -p no:cacheprovider --import-mode=importlib src/*/test tests "$@"
