@@ -19,7 +19,10 @@ setup(
     zip_safe=True,
     maintainer='FES walking maintainers',
     maintainer_email='maintainers@fes-walking.invalid',
-    description='Receding-horizon optimal controller (CasADi) tracking hip and knee trajectories with minimal stimulation (paper eq. 8).',
+    description=(
+        'Receding-horizon optimal controller (CasADi) tracking hip and knee trajectories '
+        'with minimal stimulation (paper eq. 8).'
+    ),
     license='Apache-2.0',
     tests_require=['pytest'],
     entry_points={

@@ -19,7 +19,10 @@ setup(
     zip_safe=True,
     maintainer='FES walking maintainers',
     maintainer_email='maintainers@fes-walking.invalid',
-    description='Planar two-joint leg model with four equivalent muscles (the paper model) and the simulated plant node.',
+    description=(
+        'Planar two-joint leg model with four equivalent muscles (the paper model) and '
+        'the simulated plant node.'
+    ),
     license='Apache-2.0',
     tests_require=['pytest'],
     entry_points={

@@ -19,7 +19,10 @@ setup(
     zip_safe=True,
     maintainer='FES walking maintainers',
     maintainer_email='maintainers@fes-walking.invalid',
-    description='Safe 4-channel stimulator bridge: excitation to pulse mapping, mock and ScienceMode2 serial transports, device emulator.',
+    description=(
+        'Safe 4-channel stimulator bridge: excitation to pulse mapping, mock and '
+        'ScienceMode2 serial transports, device emulator.'
+    ),
     license='Apache-2.0',
     tests_require=['pytest'],
     entry_points={

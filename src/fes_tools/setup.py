@@ -19,7 +19,10 @@ setup(
     zip_safe=True,
     maintainer='FES walking maintainers',
     maintainer_email='maintainers@fes-walking.invalid',
-    description='Shared ROS tooling of the FES suite: QoS and topic names, MCAP bag recorder and player, process launcher, run reports.',
+    description=(
+        'Shared ROS tooling of the FES suite: QoS and topic names, MCAP bag recorder and '
+        'player, process launcher, run reports.'
+    ),
     license='Apache-2.0',
     tests_require=['pytest'],
     entry_points={

@@ -1,1 +1,1 @@
-"""Receding-horizon optimal controller (CasADi) tracking hip and knee trajectories with minimal stimulation (paper eq. 8)."""
+"""fes_controller: receding-horizon optimal control of hip and knee (paper eq. 8)."""

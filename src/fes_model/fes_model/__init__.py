@@ -1,1 +1,1 @@
-"""Planar two-joint leg model with four equivalent muscles (the paper model) and the simulated plant node."""
+"""fes_model: the planar leg model with four equivalent muscles and the plant node."""

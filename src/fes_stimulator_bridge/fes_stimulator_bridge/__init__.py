@@ -1,1 +1,1 @@
-"""Safe 4-channel stimulator bridge: excitation to pulse mapping, mock and ScienceMode2 serial transports, device emulator."""
+"""fes_stimulator_bridge: the safe 4-channel stimulator driver (mock, ScienceMode2)."""

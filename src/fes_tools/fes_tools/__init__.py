@@ -1,1 +1,1 @@
-"""Shared ROS tooling of the FES suite: QoS and topic names, MCAP bag recorder and player, process launcher, run reports."""
+"""fes_tools: QoS, topic names, bag recorder and player, launcher, run reports."""

@@ -1,0 +1,90 @@
+"""Helpers for tests that cross processes: matching waits and child processes with a clean env.
+
+Pure rclpy utilities (no test framework import) so package tests and system tests share them.
+"""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+from ament_index_python.packages import get_package_prefix
+
+
+def wait_until(predicate, timeout_s=10.0, spin_node=None, period_s=0.02):
+    """Wait until ``predicate()`` is true, spinning ``spin_node`` meanwhile.
+
+    Returns
+    -------
+    bool
+        True when the predicate held before the time-out, False otherwise.
+    """
+    import rclpy
+
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        if spin_node is not None:
+            rclpy.spin_once(spin_node, timeout_sec=period_s)
+        else:
+            time.sleep(period_s)
+    return bool(predicate())
+
+
+def wait_for_subscribers(publisher, node, count=1, timeout_s=10.0):
+    """Wait until ``publisher`` has matched at least ``count`` subscriptions."""
+    return wait_until(lambda: publisher.get_subscription_count() >= count, timeout_s, node)
+
+
+def wait_for_publishers(subscription, node, count=1, timeout_s=10.0):
+    """Wait until ``subscription`` has matched at least ``count`` publishers."""
+    return wait_until(lambda: subscription.get_publisher_count() >= count, timeout_s, node)
+
+
+def executable_path(package, executable):
+    """Resolve an executable the way ``ros2 run`` does: ``<prefix>/lib/<package>/<exe>``."""
+    path = os.path.join(get_package_prefix(package), 'lib', package, executable)
+    if not os.path.isfile(path) or not os.access(path, os.X_OK):
+        raise FileNotFoundError(
+            f'executable {executable!r} of package {package!r} not found at {path}; '
+            'rebuild the workspace with: bash tools/bootstrap.sh')
+    return path
+
+
+def child_env(extra=None):
+    """Environment for a child process of the same venv (optionally extended)."""
+    env = dict(os.environ)
+    env.setdefault('PYTHONUNBUFFERED', '1')
+    if extra:
+        env.update(extra)
+    return env
+
+
+def start_executable(package, executable, args=(), env=None, **popen_kwargs):
+    """Start ``ros2 run package executable args...`` as a child process."""
+    cmd = [executable_path(package, executable), *args]
+    popen_kwargs.setdefault('stdout', subprocess.PIPE)
+    popen_kwargs.setdefault('stderr', subprocess.STDOUT)
+    return subprocess.Popen(cmd, env=child_env(env), text=True, **popen_kwargs)
+
+
+def start_module(module, args=(), env=None, **popen_kwargs):
+    """Start ``python -m module args...`` with this interpreter as a child process."""
+    popen_kwargs.setdefault('stdout', subprocess.PIPE)
+    popen_kwargs.setdefault('stderr', subprocess.STDOUT)
+    return subprocess.Popen([sys.executable, '-m', module, *args], env=child_env(env),
+                            text=True, **popen_kwargs)
+
+
+def stop_process(proc, sig=signal.SIGINT, timeout_s=10.0):
+    """Send ``sig`` and wait; kill after ``timeout_s``. Returns (returncode, output)."""
+    if proc.poll() is None:
+        proc.send_signal(sig)
+    try:
+        out, _ = proc.communicate(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        out, _ = proc.communicate()
+    return proc.returncode, out or ''
