@@ -1,0 +1,110 @@
+"""Run every benchmark of the suite and write ``bench/results.json`` (``make bench``).
+
+Each package contributes a ``run_benchmarks(quick=False) -> {figure: {'value', 'unit'}}``
+function; this module calls them in one process run, so ratios between figures are comparable,
+prints a table and writes the figures with the machine, versions and date of the run.
+"""
+
+import argparse
+import datetime
+import importlib
+import json
+import os
+import platform
+import sys
+import time
+import traceback
+from importlib import metadata
+from pathlib import Path
+
+# (module, description) in the order they run.
+BENCH_MODULES = (
+    ('fes_model.bench', 'plant'),
+    ('fes_controller.bench', 'controller'),
+    ('fes_stimulator_bridge.bench', 'stimulator bridge'),
+    ('fes_tools.bag_bench', 'recorder and player'),
+    ('fes_tools.loop_bench', 'closed loop across processes'),
+)
+VERSIONED = ('casadi', 'numpy', 'scipy', 'rclpy', 'mcap', 'rosbags', 'pyserial')
+
+
+def machine_info() -> dict:
+    """Describe the machine and software the numbers were measured on."""
+    cpu = platform.processor() or ''
+    try:
+        for line in Path('/proc/cpuinfo').read_text().splitlines():
+            if line.startswith('model name'):
+                cpu = line.split(':', 1)[1].strip()
+                break
+    except OSError:
+        pass
+    versions = {'python': platform.python_version()}
+    for name in VERSIONED:
+        try:
+            versions[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            versions[name] = None
+    return {
+        'hostname': platform.node(),
+        'cpu': cpu,
+        'cpu_count': os.cpu_count(),
+        'platform': platform.platform(),
+        'versions': versions,
+    }
+
+
+def run_all(quick=False, only=None):
+    """Run the benchmarks; return (figures, errors, durations)."""
+    figures, errors, durations = {}, {}, {}
+    for module_name, label in BENCH_MODULES:
+        if only and not any(o in module_name for o in only):
+            continue
+        print(f'[bench] {label} ({module_name}) ...', flush=True)
+        start = time.monotonic()
+        try:
+            module = importlib.import_module(module_name)
+            result = module.run_benchmarks(quick=quick)
+            for name, fig in result.items():
+                figures[name] = {'value': float(fig['value']), 'unit': str(fig['unit'])}
+        except Exception as exc:  # noqa: BLE001 - a failing benchmark is reported, not fatal
+            errors[module_name] = f'{type(exc).__name__}: {exc}'
+            traceback.print_exc()
+        durations[module_name] = round(time.monotonic() - start, 2)
+    return figures, errors, durations
+
+
+def main(argv=None) -> int:
+    """Command line entry point."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument('--quick', action='store_true', help='short runs (smoke test)')
+    parser.add_argument('--only', nargs='*', help='run only modules whose name contains these')
+    parser.add_argument('--output', default='bench/results.json', help='results file')
+    args = parser.parse_args(argv)
+    figures, errors, durations = run_all(args.quick, args.only)
+    results = {
+        'date': datetime.datetime.now(datetime.timezone.utc).isoformat(timespec='seconds'),
+        'quick': args.quick,
+        'machine': machine_info(),
+        'figures': figures,
+        'errors': errors,
+        'durations_s': durations,
+    }
+    out = Path(args.output)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(results, indent=2, sort_keys=True) + '\n')
+    width = max([len(k) for k in figures] + [10])
+    print(f'\n{"figure":<{width}}  {"value":>12}  unit')
+    for name in sorted(figures):
+        fig = figures[name]
+        print(f'{name:<{width}}  {fig["value"]:>12.4g}  {fig["unit"]}')
+    m = results['machine']
+    print(f'\nmachine: {m["cpu"]} x{m["cpu_count"]}, python {m["versions"]["python"]}, '
+          f'casadi {m["versions"]["casadi"]}, rclpy {m["versions"]["rclpy"]}')
+    for name, err in errors.items():
+        print(f'[bench] FAILED {name}: {err}', file=sys.stderr)
+    print(f'written: {out}')
+    return 1 if errors else 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

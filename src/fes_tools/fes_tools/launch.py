@@ -1,0 +1,144 @@
+"""Start the suite's nodes as separate processes and stop them in a safe order.
+
+``ros2 launch`` is not installable from PyPI, so this is the suite's small launcher: every node is
+its own process, resolved as ``ros2 run`` resolves it (``<prefix>/lib/<pkg>/<exe>``), its output
+goes to a log file, and :meth:`ProcessGroup.stop_all` ends them in reverse start order with
+SIGINT (escalating to SIGTERM, then SIGKILL), so the controller stops first and the stimulator
+bridge gets to send its stop before the plant and the recorder go.
+"""
+
+import os
+import signal
+import subprocess
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from fes_tools.testing import child_env, executable_path
+
+
+class LaunchError(RuntimeError):
+    """A process of the group failed to start or died early; the message names it and its log."""
+
+
+@dataclass
+class ManagedProcess:
+    """One child process of a :class:`ProcessGroup`."""
+
+    name: str
+    cmd: list
+    log_path: Path
+    popen: subprocess.Popen = None
+    log_file: object = None
+    returncode: int = None
+    stop_signal: str = ''
+    extra: dict = field(default_factory=dict)
+
+    def alive(self) -> bool:
+        """Whether the process is still running."""
+        return self.popen is not None and self.popen.poll() is None
+
+    def log_tail(self, lines=20) -> str:
+        """Return the last ``lines`` lines of the process log."""
+        try:
+            text = Path(self.log_path).read_text(errors='replace')
+        except OSError:
+            return ''
+        return '\n'.join(text.splitlines()[-lines:])
+
+
+class ProcessGroup:
+    """Processes started together and stopped together, in reverse order."""
+
+    def __init__(self, log_dir, env=None):
+        self.log_dir = Path(log_dir)
+        self.log_dir.mkdir(parents=True, exist_ok=True)
+        self.env = child_env(env)
+        self.processes = []
+
+    def start(self, name, cmd, env=None) -> ManagedProcess:
+        """Start ``cmd`` (a list) with its output in ``<log_dir>/<name>.log``."""
+        log_path = self.log_dir / f'{name}.log'
+        log_file = open(log_path, 'w', buffering=1)
+        proc_env = dict(self.env)
+        if env:
+            proc_env.update(env)
+        popen = subprocess.Popen([str(c) for c in cmd], stdout=log_file,
+                                 stderr=subprocess.STDOUT, env=proc_env,
+                                 start_new_session=True)
+        managed = ManagedProcess(name=name, cmd=list(cmd), log_path=log_path, popen=popen,
+                                 log_file=log_file)
+        self.processes.append(managed)
+        return managed
+
+    def start_node(self, name, package, executable, args=(), env=None) -> ManagedProcess:
+        """Start ``ros2 run package executable args...`` as process ``name``."""
+        return self.start(name, [executable_path(package, executable), *args], env=env)
+
+    def check_alive(self):
+        """Raise :class:`LaunchError` if a process that should run has exited."""
+        for proc in self.processes:
+            if proc.popen.poll() is not None and not proc.stop_signal:
+                raise LaunchError(
+                    f'process {proc.name!r} exited with code {proc.popen.returncode}; '
+                    f'see {proc.log_path}:\n{proc.log_tail()}')
+
+    def stop(self, proc: ManagedProcess, timeout_s=8.0) -> int:
+        """Stop one process: SIGINT, then SIGTERM, then SIGKILL; return its exit code."""
+        for sig, wait_s in ((signal.SIGINT, timeout_s), (signal.SIGTERM, 3.0),
+                            (signal.SIGKILL, 3.0)):
+            if proc.popen.poll() is not None:
+                break
+            proc.stop_signal = proc.stop_signal or sig.name
+            try:
+                proc.popen.send_signal(sig)
+            except ProcessLookupError:
+                break
+            try:
+                proc.popen.wait(wait_s)
+            except subprocess.TimeoutExpired:
+                continue
+        proc.returncode = proc.popen.wait()
+        if proc.log_file:
+            proc.log_file.close()
+        return proc.returncode
+
+    def stop_all(self, timeout_s=8.0) -> dict:
+        """Stop every process in reverse start order; return ``{name: returncode}``."""
+        codes = {}
+        for proc in reversed(self.processes):
+            codes[proc.name] = self.stop(proc, timeout_s)
+        return codes
+
+    def __enter__(self):
+        """Enter: nothing to do, processes start on :meth:`start`."""
+        return self
+
+    def __exit__(self, *exc):
+        """Leave: stop whatever still runs."""
+        self.stop_all()
+        return False
+
+
+def wait_for_nodes(probe_node, names, timeout_s=20.0, group=None) -> None:
+    """Wait until every node in ``names`` is visible in the ROS graph.
+
+    Raises
+    ------
+    LaunchError
+        On time-out, naming the nodes that never appeared, or when a process of ``group`` died.
+    """
+    import rclpy
+
+    deadline = time.monotonic() + timeout_s
+    wanted = {n.lstrip('/') for n in names}
+    while time.monotonic() < deadline:
+        if group is not None:
+            group.check_alive()
+        present = set(probe_node.get_node_names())
+        if wanted <= present:
+            return
+        rclpy.spin_once(probe_node, timeout_sec=0.1)
+    missing = sorted(wanted - set(probe_node.get_node_names()))
+    raise LaunchError(f'nodes never appeared in the ROS graph: {missing} '
+                      f'(ROS_DOMAIN_ID={os.environ.get("ROS_DOMAIN_ID", "0")})')
