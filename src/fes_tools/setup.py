@@ -14,6 +14,7 @@ setup(
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),
         ('share/' + package_name + '/config', glob('config/*.yaml')),
+        ('share/' + package_name + '/bags/reference_gait', glob('../../bags/reference_gait/*')),
     ],
     install_requires=['setuptools'],
     zip_safe=True,
@@ -27,6 +28,11 @@ setup(
     tests_require=['pytest'],
     entry_points={
         'console_scripts': [
+            'recorder = fes_tools.recorder:main',
+            'player = fes_tools.player:main',
+            'gait_player = fes_tools.player:gait_main',
+            'bag_repair = fes_tools.bag_io:repair_main',
+            'gait_convert = fes_tools.gait_convert:main',
         ],
     },
 )

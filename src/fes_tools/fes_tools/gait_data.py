@@ -1,0 +1,124 @@
+"""The shipped reference gait: load a gait bag into a :class:`fes_model.gait.GaitTrajectory`.
+
+Pure (no rclpy): messages are decoded with the schema stored in the bag (mcap_ros2), so no
+message package has to be installed. The default bag is ``bags/reference_gait`` (real treadmill
+walking from GaitAnalysisToolKit 0.2.0, see ``bags/README.md``), installed to
+``share/fes_tools/bags/reference_gait``; when the package is not installed the repository's
+``bags/`` is found by walking up from this file.
+"""
+
+import os
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from fes_tools import topics
+from fes_tools.bag_io import METADATA_FILE, BagError, BagReader, decode_messages
+
+REFERENCE_BAG = 'reference_gait'
+
+
+def default_gait_bag() -> Path:
+    """Path of the shipped reference gait bag.
+
+    Raises
+    ------
+    FileNotFoundError
+        If neither the installed share directory nor the repository holds it.
+    """
+    candidates = []
+    try:
+        from ament_index_python.packages import (PackageNotFoundError,
+                                                 get_package_share_directory)
+        try:
+            candidates.append(Path(get_package_share_directory('fes_tools')) / 'bags'
+                              / REFERENCE_BAG)
+        except PackageNotFoundError:
+            pass
+    except ImportError:
+        pass
+    for start in (Path(__file__).resolve(), Path(os.path.abspath(__file__))):
+        for parent in start.parents:
+            candidates.append(parent / 'bags' / REFERENCE_BAG)
+    for path in candidates:
+        if (path / METADATA_FILE).is_file():
+            return path
+    raise FileNotFoundError(
+        f'reference gait bag {REFERENCE_BAG} not found in share/fes_tools/bags nor in the '
+        'repository bags/; rebuild with `bash tools/bootstrap.sh` or regenerate it with '
+        '`gait_convert`')
+
+
+def load_reference_gait(path=None, topic=topics.GAIT_REFERENCE):
+    """Load a gait bag (fes_msgs/GaitReference messages) as a GaitTrajectory.
+
+    Each message's ``sample[0]`` is the current sample; preview samples are ignored. Times
+    are the header stamps relative to the first one. ``trunk_velocity_rad_s`` (not in the
+    message) is ``numpy.gradient`` of the trunk angle, the same formula ``gait_convert`` uses.
+
+    Parameters
+    ----------
+    path : path, optional
+        Bag directory; default: the shipped reference gait (:func:`default_gait_bag`).
+    topic : str
+        Topic holding the gait reference.
+
+    Returns
+    -------
+    fes_model.gait.GaitTrajectory
+        Angles in rad (hip = thigh relative to trunk, knee flexion, trunk lean forward, all
+        positive), GRF on the leg in N, CoP relative to the hip in m, hip acceleration in
+        m/s^2 (world x forward, y up), events bit flags (1 heel strike, 2 toe off).
+
+    Raises
+    ------
+    BagError
+        If the bag is unreadable, lacks the topic or holds messages without samples.
+    """
+    from fes_model.gait import GaitTrajectory
+
+    bag = Path(path) if path is not None else default_gait_bag()
+    fields = ('hip_angle_rad', 'hip_velocity_rad_s', 'knee_angle_rad', 'knee_velocity_rad_s',
+              'trunk_angle_rad', 'hip_acceleration_x_m_s2', 'hip_acceleration_y_m_s2',
+              'grf_x_n', 'grf_y_n', 'cop_x_m', 'cop_y_m')
+    columns = {name: [] for name in fields + ('in_stance', 'events')}
+    stamps = []
+    reader = BagReader(bag)
+    reader.check_topics([topic])
+    for raw, msg in decode_messages(bag, topics=[topic]):
+        if not msg.sample:
+            raise BagError(f'{bag}: a {topic} message at {raw.log_time_ns} ns has no sample; '
+                           'the gait bag must hold sample[0] (the current sample)')
+        current = msg.sample[0]
+        stamps.append(msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec)
+        for name in fields:
+            columns[name].append(float(getattr(current, name)))
+        columns['in_stance'].append(bool(current.in_stance))
+        columns['events'].append(int(current.events))
+    if len(stamps) < 2:
+        raise BagError(f'{bag}: topic {topic} holds {len(stamps)} message(s); a gait needs >= 2')
+    stamps = np.asarray(stamps, dtype=np.int64)
+    time_s = (stamps - stamps[0]) * 1e-9
+    arrays = {name: np.asarray(values, dtype=float) for name, values in columns.items()
+              if name not in ('in_stance', 'events')}
+    metadata = {'bag': str(bag), 'topic': topic, 'start_stamp_ns': int(stamps[0])}
+    if reader.metadata is not None:
+        metadata.update(reader.metadata.get('custom_data') or {})
+    try:
+        return GaitTrajectory(
+            time_s=time_s,
+            trunk_velocity_rad_s=np.gradient(arrays['trunk_angle_rad'], time_s),
+            in_stance=np.asarray(columns['in_stance'], dtype=bool),
+            events=np.asarray(columns['events'], dtype=np.uint8),
+            source=str(bag), metadata=metadata, **arrays)
+    except ValueError as err:
+        raise BagError(f'{bag}: {err}') from err
+
+
+def read_bag_metadata(path) -> dict:
+    """Return the ``rosbag2_bagfile_information`` dict of a bag's ``metadata.yaml``."""
+    meta_path = Path(path) / METADATA_FILE
+    if not meta_path.is_file():
+        raise BagError(f'{meta_path} is missing; run `bag_repair {path}`')
+    return yaml.safe_load(meta_path.read_text(encoding='utf-8'))['rosbag2_bagfile_information']
