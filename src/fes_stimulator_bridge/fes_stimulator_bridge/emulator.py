@@ -1,0 +1,183 @@
+"""RehaStim2 emulator speaking ScienceMode2 over a pseudo-terminal (no hardware needed).
+
+Command line (console script ``sciencemode2_emulator``, or ``python -m
+fes_stimulator_bridge.emulator``)::
+
+    sciencemode2_emulator [--link /tmp/rehastim2] [--fault FAULT --fault-after-s S]
+                          [--vanish-after-s S] [--duration-s S]
+
+The **first line on stdout is the pty slave path** (flushed at once); with ``--link PATH`` a
+symbolic link PATH to the slave is also created (and removed at exit). Point the bridge's
+``serial_port`` parameter at either. It runs until SIGINT/SIGTERM (or ``--duration-s``).
+Faults: ``no_ack``, ``negative_ack``, ``garbage``, ``silent``, ``electrode_error``,
+``emergency_stop`` (injected ``--fault-after-s`` seconds after start), and ``--vanish-after-s``
+closes the pty as an unplugged USB cable would.
+
+In-process::
+
+    emu = Emulator(link_path=None)
+    port = emu.start()          # pty slave path
+    emu.inject('no_ack')        # thread-safe fault injection
+    emu.vanish()                # device disappears
+    emu.stop()
+"""
+
+import argparse
+import os
+import select
+import signal
+import sys
+import threading
+import time
+import tty
+from typing import List, Optional
+
+from fes_stimulator_bridge.device import FAULTS, RehaStim2Device
+
+
+class Emulator:
+    """A RehaStim2 on a pty, run by a background thread.
+
+    Parameters
+    ----------
+    link_path : str or None
+        If given, a symbolic link to the pty slave is created there.
+    """
+
+    def __init__(self, link_path: Optional[str] = None):
+        self.link_path = link_path
+        self._master = None
+        self._slave = None
+        self.slave_path = ''
+        self._lock = threading.Lock()
+        self._running = False
+        self._thread = None
+        self.device = RehaStim2Device(self._send, time.monotonic())
+        self.rx_log: List[tuple] = []
+
+    def _send(self, data: bytes) -> None:
+        if self._master is None:
+            return
+        try:
+            os.write(self._master, data)
+        except OSError:
+            pass
+
+    def start(self) -> str:
+        """Create the pty and start serving; returns the slave path."""
+        self._master, self._slave = os.openpty()
+        tty.setraw(self._master)
+        tty.setraw(self._slave)
+        self.slave_path = os.ttyname(self._slave)
+        if self.link_path:
+            if os.path.islink(self.link_path) or os.path.exists(self.link_path):
+                os.unlink(self.link_path)
+            os.symlink(self.slave_path, self.link_path)
+        self._running = True
+        self._thread = threading.Thread(target=self._serve, daemon=True, name='rehastim2-emu')
+        self._thread.start()
+        return self.slave_path
+
+    def _serve(self) -> None:
+        while self._running:
+            master = self._master
+            if master is None:
+                return
+            try:
+                ready, _, _ = select.select([master], [], [], 0.01)
+                data = os.read(master, 4096) if ready else b''
+            except (OSError, ValueError):
+                data = b''
+                if not self._running:
+                    return
+            with self._lock:
+                now = time.monotonic()
+                if data:
+                    self.rx_log.append((now, data))
+                    self.device.receive(data, now)
+                self.device.poll(now)
+
+    def inject(self, fault: str, value: Optional[int] = None) -> None:
+        """Inject a device fault (thread-safe); see :mod:`fes_stimulator_bridge.device`."""
+        with self._lock:
+            if value is None:
+                self.device.inject(fault)
+            else:
+                self.device.inject(fault, value)
+
+    def clear_faults(self) -> None:
+        """Remove injected standing faults (thread-safe)."""
+        with self._lock:
+            self.device.clear_faults()
+
+    def vanish(self) -> None:
+        """Close the pty as if the USB cable were pulled."""
+        self._running = False
+        if self._thread is not None and self._thread is not threading.current_thread():
+            self._thread.join(timeout=1.0)
+        for fd in (self._master, self._slave):
+            if fd is not None:
+                try:
+                    os.close(fd)
+                except OSError:
+                    pass
+        self._master = self._slave = None
+
+    def stop(self) -> None:
+        """Stop serving, close the pty and remove the link."""
+        self.vanish()
+        if self.link_path and os.path.islink(self.link_path):
+            os.unlink(self.link_path)
+
+
+def main(argv: Optional[List[str]] = None) -> int:
+    """Run the emulator until SIGINT/SIGTERM; print the pty slave path first."""
+    parser = argparse.ArgumentParser(description='RehaStim2 ScienceMode2 emulator on a pty')
+    parser.add_argument('--link', help='create a symbolic link to the pty slave here')
+    parser.add_argument('--fault', choices=FAULTS, help='fault to inject')
+    parser.add_argument('--fault-after-s', type=float, default=0.0,
+                        help='seconds after start to inject --fault (default 0)')
+    parser.add_argument('--vanish-after-s', type=float, default=None,
+                        help='close the pty after this many seconds (device disappears)')
+    parser.add_argument('--duration-s', type=float, default=None,
+                        help='exit after this many seconds')
+    args = parser.parse_args(argv)
+    if args.fault_after_s < 0:
+        parser.error('--fault-after-s must not be negative')
+    emu = Emulator(args.link)
+    stop = threading.Event()
+
+    def _on_signal(signum, frame):
+        stop.set()
+
+    signal.signal(signal.SIGINT, _on_signal)
+    signal.signal(signal.SIGTERM, _on_signal)
+    try:
+        path = emu.start()
+    except OSError as exc:
+        print(f'cannot create the pty or link: {exc}', file=sys.stderr)
+        return 1
+    print(path, flush=True)
+    start = time.monotonic()
+    fault_pending = args.fault is not None
+    try:
+        while not stop.is_set():
+            elapsed = time.monotonic() - start
+            if fault_pending and elapsed >= args.fault_after_s:
+                emu.inject(args.fault)
+                fault_pending = False
+                print(f'injected {args.fault}', file=sys.stderr, flush=True)
+            if args.vanish_after_s is not None and elapsed >= args.vanish_after_s:
+                emu.vanish()
+                print('vanished', file=sys.stderr, flush=True)
+                args.vanish_after_s = None
+            if args.duration_s is not None and elapsed >= args.duration_s:
+                break
+            stop.wait(0.01)
+    finally:
+        emu.stop()
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

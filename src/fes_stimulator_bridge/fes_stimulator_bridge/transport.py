@@ -1,0 +1,491 @@
+"""Transports of the bridge: a strategy interface, the ScienceMode2 host and its links (no ROS).
+
+- :class:`Transport` is the interface the bridge core uses: ``open``, ``update``, ``stop``,
+  ``close``, ``fault``.
+- :class:`ScienceMode2Transport` speaks ScienceMode2 Channel List Mode over a byte :class:`Link`:
+  it waits for the device's Init and answers InitAck, sends InitChannelListMode, then
+  StartChannelListMode (start and update) and StopChannelListMode, each acknowledged with the
+  echoed packet number within the device's 100 ms response time; a keep-alive thread sends
+  Watchdog whenever nothing was sent for ``keepalive_s`` (default 0.5 s, below half of the
+  device's 1.2 s time-out); a reader thread parses every frame. A missing or negative ack, a
+  StimulationError, garbage, an unexpected Init (the device reset) or a link error is a fault:
+  the transport stops working until it is closed and opened again (reconnect only by an
+  explicit reset of the bridge).
+- :class:`SerialLink` is pyserial (460800 baud, 8E1); :class:`DeviceLink` connects to an
+  in-process :class:`~fes_stimulator_bridge.device.RehaStim2Device`.
+- :func:`make_mock_transport` (the ``mock`` transport) and :func:`make_serial_transport`.
+"""
+
+import collections
+import threading
+import time
+from typing import Callable, List, Optional, Sequence, Tuple
+
+from fes_stimulator_bridge import safety
+from fes_stimulator_bridge import sciencemode2 as sm2
+from fes_stimulator_bridge.device import RehaStim2Device
+
+DIRECTION_TO_DEVICE = 0
+DIRECTION_FROM_DEVICE = 1
+
+#: on_frame(direction, command_name, packet_number, raw_bytes, monotonic_ns)
+FrameCallback = Callable[[int, str, int, bytes, int], None]
+
+
+class TransportError(RuntimeError):
+    """A transport could not be opened (reason in the message)."""
+
+
+class TransportFault(RuntimeError):
+    """A transport fault: ``code`` is a safety.FAULT_* value, the message the reason."""
+
+    def __init__(self, code: int, reason: str):
+        super().__init__(reason)
+        self.code = code
+        self.reason = reason
+
+
+class Transport:
+    """Interface of a stimulator transport (strategy)."""
+
+    name = 'abstract'
+
+    def open(self, config: sm2.ChannelListConfig) -> None:
+        """Connect and initialise channel list mode; raise TransportError on failure."""
+        raise NotImplementedError
+
+    def update(self, pulses: Sequence[Tuple[int, int, int]]) -> None:
+        """Start or update stimulation: (mode, pulse_width_us, current_ma) per active channel."""
+        raise NotImplementedError
+
+    def stop(self) -> None:
+        """Stop stimulation (raise TransportFault when the device did not confirm)."""
+        raise NotImplementedError
+
+    def close(self) -> None:
+        """Release the link (idempotent)."""
+        raise NotImplementedError
+
+    def fault(self) -> Optional[TransportFault]:
+        """Return the latched fault, or None."""
+        raise NotImplementedError
+
+
+class Link:
+    """A byte link to a device."""
+
+    def open(self) -> None:
+        """Open the link (raise OSError or TransportError on failure)."""
+        raise NotImplementedError
+
+    def write(self, data: bytes) -> None:
+        """Write all bytes (raise OSError when the device is gone)."""
+        raise NotImplementedError
+
+    def read(self, timeout_s: float) -> bytes:
+        """Read what is available within the time-out (raise OSError when the device is gone)."""
+        raise NotImplementedError
+
+    def close(self) -> None:
+        """Close (idempotent)."""
+        raise NotImplementedError
+
+
+class SerialLink(Link):
+    """ScienceMode2 serial link over pyserial (460800 baud, 8 data bits, even parity, 1 stop).
+
+    Parameters
+    ----------
+    port : str
+        Device path, e.g. ``/dev/ttyUSB0`` or a pty slave.
+    """
+
+    def __init__(self, port: str):
+        self.port = port
+        self._serial = None
+
+    def open(self) -> None:
+        """Open the port."""
+        import serial  # pyserial, imported here so the pure parts do not need it
+        import termios
+        port = serial.Serial()
+        port.port = self.port
+        # Opened at 9600 baud first, then switched: a pty that a previous session left at
+        # 460800 8E1 rejects pyserial's one-step configuration (EINVAL); real ports accept both.
+        port.baudrate = 9600
+        port.bytesize = serial.EIGHTBITS
+        port.parity = serial.PARITY_EVEN
+        port.stopbits = serial.STOPBITS_ONE
+        port.timeout = 0.02
+        port.write_timeout = 0.1
+        port.rtscts = False
+        port.xonxoff = False
+        try:
+            port.open()
+            port.baudrate = sm2.BAUD_RATE
+            port.reset_input_buffer()
+        except (serial.SerialException, OSError, ValueError, termios.error) as exc:
+            port.close()
+            raise TransportError(f'cannot open serial port {self.port!r}: {exc}; check the '
+                                 f'serial_port parameter and that the device is connected')
+        self._serial = port
+
+    def write(self, data: bytes) -> None:
+        """Write and flush."""
+        import serial
+        try:
+            self._serial.write(data)
+            self._serial.flush()
+        except (serial.SerialException, OSError, AttributeError, TypeError) as exc:
+            raise OSError(f'write to {self.port} failed: {exc}')
+
+    def read(self, timeout_s: float) -> bytes:
+        """Read available bytes (at least one, or none after the port's 20 ms time-out)."""
+        import serial
+        try:
+            first = self._serial.read(1)
+            if not first:
+                return b''
+            waiting = self._serial.in_waiting
+            return first + (self._serial.read(waiting) if waiting else b'')
+        except (serial.SerialException, OSError, AttributeError, TypeError) as exc:
+            raise OSError(f'read from {self.port} failed: {exc}')
+
+    def close(self) -> None:
+        """Close the port."""
+        if self._serial is not None:
+            try:
+                self._serial.close()
+            except Exception:  # noqa: BLE001 - closing a vanished port may fail any way
+                pass
+            self._serial = None
+
+
+class DeviceLink(Link):
+    """In-process link to a :class:`RehaStim2Device` (the mock stimulator).
+
+    Parameters
+    ----------
+    device : RehaStim2Device or None
+        The device; a new one if None.
+    """
+
+    def __init__(self, device: Optional[RehaStim2Device] = None):
+        self._rx = collections.deque()
+        self._cond = threading.Condition()
+        self._lock = threading.Lock()
+        self.device = device or RehaStim2Device(self._deliver, time.monotonic())
+        self.device._send = self._deliver
+        self.unplugged = False
+
+    def _deliver(self, data: bytes) -> None:
+        with self._cond:
+            self._rx.append(bytes(data))
+            self._cond.notify_all()
+
+    def open(self) -> None:
+        """Open (fails when unplugged)."""
+        if self.unplugged:
+            raise TransportError('mock device is unplugged; plug it in (mock) and reset')
+
+    def unplug(self) -> None:
+        """Simulate a vanished device: every further read and write fails."""
+        self.unplugged = True
+        with self._cond:
+            self._cond.notify_all()
+
+    def write(self, data: bytes) -> None:
+        """Hand the bytes to the device."""
+        if self.unplugged:
+            raise OSError('mock device unplugged')
+        with self._lock:
+            self.device.receive(data, time.monotonic())
+
+    def read(self, timeout_s: float) -> bytes:
+        """Return the device's output, advancing its clock."""
+        if self.unplugged:
+            raise OSError('mock device unplugged')
+        with self._lock:
+            self.device.poll(time.monotonic())
+        with self._cond:
+            if not self._rx:
+                self._cond.wait(timeout_s)
+            if self.unplugged:
+                raise OSError('mock device unplugged')
+            out = b''.join(self._rx)
+            self._rx.clear()
+        return out
+
+    def close(self) -> None:
+        """Nothing to release."""
+
+
+class ScienceMode2Transport(Transport):
+    """ScienceMode2 host over a :class:`Link` (see the module docstring).
+
+    Parameters
+    ----------
+    link : Link
+        The byte link.
+    name : str
+        Transport name reported in the status.
+    on_frame : FrameCallback or None
+        Called for every frame written or read (from the caller's or the reader thread).
+    ack_timeout_s : float
+        Time-out of each acknowledgement, s (the document's MaxResponseTime is 0.1 s).
+    init_timeout_s : float
+        How long to wait for the device's Init when opening, s.
+    keepalive_s : float
+        Send Watchdog when nothing was sent for this long, s (<= half of 1.2 s).
+    """
+
+    def __init__(self, link: Link, name: str, on_frame: Optional[FrameCallback] = None,
+                 ack_timeout_s: float = sm2.MAX_RESPONSE_TIME_S, init_timeout_s: float = 2.0,
+                 keepalive_s: float = 0.5):
+        if keepalive_s > sm2.WATCHDOG_TIMEOUT_S / 2:
+            raise ValueError(f'keepalive_s {keepalive_s} s exceeds half the device watchdog '
+                             f'time-out ({sm2.WATCHDOG_TIMEOUT_S / 2} s)')
+        self.link = link
+        self.name = name
+        self.on_frame = on_frame
+        self.ack_timeout_s = ack_timeout_s
+        self.init_timeout_s = init_timeout_s
+        self.keepalive_s = keepalive_s
+        self._pn = 0
+        self._cmd_lock = threading.Lock()
+        self._state_lock = threading.Lock()
+        self._write_lock = threading.Lock()
+        self._acks = {}
+        self._ack_events = {}
+        self._init_event = threading.Event()
+        self._init_pn = 0
+        self._fault: Optional[TransportFault] = None
+        self._running = False
+        self._opened = False
+        self._stimulating = False
+        self._last_tx_s = 0.0
+        self._threads: List[threading.Thread] = []
+        self._parser = sm2.FrameParser()
+        self.frames_sent = 0
+        self.frames_acknowledged = 0
+        self.frames_received = 0
+        self.device_version: Optional[int] = None
+        self.keepalive_times: List[float] = []
+
+    # -- helpers --------------------------------------------------------------------------------
+    def _log(self, direction: int, raw: bytes, packet: Optional[sm2.Packet]) -> None:
+        if self.on_frame is not None:
+            name = packet.name if packet is not None else 'Invalid'
+            pn = packet.packet_number if packet is not None else 0
+            self.on_frame(direction, name, pn, raw, time.monotonic_ns())
+
+    def _set_fault(self, code: int, reason: str) -> None:
+        with self._state_lock:
+            if self._fault is None:
+                self._fault = TransportFault(code, reason)
+        for event in list(self._ack_events.values()):
+            event.set()
+        self._init_event.set()
+
+    def fault(self) -> Optional[TransportFault]:
+        """Return the latched fault, or None."""
+        return self._fault
+
+    def _write(self, command: int, data: bytes = b'', packet_number: Optional[int] = None
+               ) -> int:
+        if packet_number is None:
+            packet_number = self._pn
+            self._pn = (self._pn + 1) & 0xFF
+        frame = sm2.encode(packet_number, command, data)
+        with self._write_lock:
+            try:
+                self.link.write(frame)
+            except OSError as exc:
+                self._set_fault(safety.FAULT_DEVICE_LOST,
+                                f'device lost: {exc}; reconnect it and call the reset service')
+                raise self._fault
+            self._last_tx_s = time.monotonic()
+            self.frames_sent += 1
+        self._log(DIRECTION_TO_DEVICE, frame, sm2.Packet(packet_number, command, data))
+        return packet_number
+
+    def _command(self, command: int, data: bytes = b'') -> sm2.Packet:
+        """Send a command and wait for its ack (one outstanding command at a time)."""
+        if self._fault is not None:
+            raise self._fault
+        with self._cmd_lock:
+            event = threading.Event()
+            pn = self._pn
+            self._ack_events[pn] = event
+            self._acks.pop(pn, None)
+            try:
+                self._write(command, data)
+                if not event.wait(self.ack_timeout_s):
+                    self._set_fault(safety.FAULT_NO_ACK,
+                                    f'no {sm2.COMMAND_NAMES[sm2.ACK_OF[command]]} for packet '
+                                    f'{pn} within {self.ack_timeout_s * 1e3:.0f} ms; '
+                                    f'stimulation stopped, check the device and reset')
+                if self._fault is not None:
+                    raise self._fault
+                packet = self._acks.pop(pn)
+            finally:
+                self._ack_events.pop(pn, None)
+        if packet.command != sm2.ACK_OF[command]:
+            self._set_fault(safety.FAULT_GARBAGE_RESPONSE,
+                            f'packet {pn} answered with {packet.name}, expected '
+                            f'{sm2.COMMAND_NAMES[sm2.ACK_OF[command]]}')
+            raise self._fault
+        if packet.result != sm2.RESULT_OK:
+            result = packet.result
+            self._set_fault(safety.FAULT_NEGATIVE_ACK,
+                            f'{packet.name} result {result} '
+                            f'({sm2.RESULT_NAMES.get(result, "unknown code")}); stimulation '
+                            f'stopped, reset to retry')
+            raise self._fault
+        self.frames_acknowledged += 1
+        return packet
+
+    # -- threads --------------------------------------------------------------------------------
+    def _reader(self) -> None:
+        while self._running:
+            try:
+                data = self.link.read(0.02)
+            except OSError as exc:
+                if self._running:
+                    self._set_fault(safety.FAULT_DEVICE_LOST,
+                                    f'device lost: {exc}; reconnect it and call the reset '
+                                    f'service')
+                return
+            if not data:
+                continue
+            garbage_before = self._parser.garbage_bytes
+            for packet, raw, problem in self._parser.feed(data):
+                self.frames_received += 1
+                self._log(DIRECTION_FROM_DEVICE, raw, packet)
+                if packet is None:
+                    self._set_fault(safety.FAULT_GARBAGE_RESPONSE,
+                                    f'invalid frame from the device ({problem}); check the '
+                                    f'cable and port, then reset')
+                    continue
+                self._handle(packet)
+            if self._parser.garbage_bytes > garbage_before:
+                self._set_fault(safety.FAULT_GARBAGE_RESPONSE,
+                                f'{self._parser.garbage_bytes - garbage_before} bytes outside '
+                                f'any frame from the device (wrong port or baud rate?); reset '
+                                f'after checking the connection')
+
+    def _handle(self, packet: sm2.Packet) -> None:
+        cmd = packet.command
+        if cmd == sm2.INIT:
+            self.device_version = packet.data[0] if packet.data else None
+            try:
+                self._write(sm2.INIT_ACK, bytes((sm2.RESULT_OK,)), packet.packet_number)
+            except TransportFault:
+                return
+            if self._opened:
+                self._set_fault(safety.FAULT_DEVICE_LOST,
+                                'device sent Init again: it reset (watchdog or power); '
+                                'stimulation stopped, call the reset service')
+            self._init_event.set()
+        elif cmd == sm2.STIMULATION_ERROR:
+            error = packet.result
+            code = {sm2.STIM_ERROR_EMERGENCY_SWITCH: safety.FAULT_DEVICE_EMERGENCY_STOP,
+                    sm2.STIM_ERROR_ELECTRODE: safety.FAULT_ELECTRODE_ERROR}.get(
+                        error, safety.FAULT_TRANSPORT_ERROR)
+            self._set_fault(code, f'device StimulationError {error} '
+                                  f'({sm2.STIM_ERROR_NAMES.get(error, "unknown")}); fix it, '
+                                  f'then call the reset service')
+        elif cmd == sm2.UNKNOWN_COMMAND:
+            self._set_fault(safety.FAULT_TRANSPORT_ERROR,
+                            f'device did not know command {packet.result & 0xFF}')
+        elif packet.packet_number in self._ack_events:
+            self._acks[packet.packet_number] = packet
+            self._ack_events[packet.packet_number].set()
+        # Any other packet (ActualValues of a MOTOmed, stale acks) is logged and ignored.
+
+    def _keepalive(self) -> None:
+        while self._running:
+            time.sleep(0.02)
+            if not self._opened or self._fault is not None:
+                continue
+            if time.monotonic() - self._last_tx_s >= self.keepalive_s:
+                if self._cmd_lock.acquire(timeout=0.05):
+                    try:
+                        if time.monotonic() - self._last_tx_s >= self.keepalive_s:
+                            self._write(sm2.WATCHDOG)
+                            self.keepalive_times.append(time.monotonic())
+                    except TransportFault:
+                        pass
+                    finally:
+                        self._cmd_lock.release()
+
+    # -- interface ------------------------------------------------------------------------------
+    def open(self, config: sm2.ChannelListConfig) -> None:
+        """Handshake (Init/InitAck) and InitChannelListMode; raise TransportError on failure."""
+        self.close()
+        self._fault = None
+        self._parser = sm2.FrameParser()
+        self._init_event.clear()
+        self.link.open()
+        self._running = True
+        self._threads = [threading.Thread(target=self._reader, daemon=True,
+                                          name=f'{self.name}-reader'),
+                         threading.Thread(target=self._keepalive, daemon=True,
+                                          name=f'{self.name}-keepalive')]
+        for thread in self._threads:
+            thread.start()
+        if not self._init_event.wait(self.init_timeout_s) or self._fault is not None:
+            reason = (self._fault.reason if self._fault else
+                      f'no Init from the device within {self.init_timeout_s:.1f} s')
+            self.close()
+            raise TransportError(f'{self.name}: {reason}; check that the stimulator is on, in '
+                                 f'ScienceMode2, and on this port')
+        self._opened = True
+        try:
+            self._command(sm2.INIT_CHANNEL_LIST_MODE, config.data())
+        except TransportFault as exc:
+            self.close()
+            raise TransportError(f'{self.name}: InitChannelListMode failed: {exc.reason}')
+
+    def update(self, pulses: Sequence[Tuple[int, int, int]]) -> None:
+        """Send StartChannelListMode with (mode, pulse_width_us, current_ma) per active channel."""
+        data = bytearray()
+        for mode, pulse_width_us, current_ma in pulses:
+            sm2.start_channel_list_mode(0, [(mode, pulse_width_us, current_ma)])  # range check
+            data += bytes((mode, pulse_width_us >> 8, pulse_width_us & 0xFF, current_ma))
+        self._command(sm2.START_CHANNEL_LIST_MODE, bytes(data))
+        self._stimulating = True
+
+    def stop(self) -> None:
+        """Send StopChannelListMode and wait for its ack."""
+        self._stimulating = False
+        self._command(sm2.STOP_CHANNEL_LIST_MODE)
+
+    def close(self) -> None:
+        """Stop the threads and close the link."""
+        self._running = False
+        self._opened = False
+        for thread in self._threads:
+            if thread is not threading.current_thread():
+                thread.join(timeout=1.0)
+        self._threads = []
+        self.link.close()
+
+
+def make_mock_transport(on_frame: Optional[FrameCallback] = None,
+                        **kwargs) -> ScienceMode2Transport:
+    """Build the ``mock`` transport: ScienceMode2 host talking to an in-process device model.
+
+    The device is ``transport.link.device`` (inject faults there) and
+    ``transport.link.unplug()`` makes it vanish.
+    """
+    return ScienceMode2Transport(DeviceLink(), 'mock', on_frame, **kwargs)
+
+
+def make_serial_transport(port: str, on_frame: Optional[FrameCallback] = None,
+                          **kwargs) -> ScienceMode2Transport:
+    """Build the ``serial`` transport: ScienceMode2 over pyserial on ``port``."""
+    if not port:
+        raise TransportError('serial transport needs the serial_port parameter (e.g. '
+                             '/dev/ttyUSB0, or the pty path of the emulator)')
+    return ScienceMode2Transport(SerialLink(port), 'serial_sciencemode2', on_frame, **kwargs)
