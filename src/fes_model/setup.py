@@ -14,6 +14,8 @@ setup(
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),
         ('share/' + package_name + '/config', glob('config/*.yaml')),
+        # Subject profiles live in the repository's config/subjects (shared with other nodes).
+        ('share/' + package_name + '/config/subjects', glob('../../config/subjects/*.yaml')),
     ],
     install_requires=['setuptools'],
     zip_safe=True,
@@ -27,6 +29,7 @@ setup(
     tests_require=['pytest'],
     entry_points={
         'console_scripts': [
+            'plant = fes_model.plant_node:main',
         ],
     },
 )

@@ -1,0 +1,390 @@
+"""The simulated person: numeric fixed-step simulation of :class:`fes_model.dynamics.LegModel`.
+
+Per physics step (default 1 kHz) the plant
+
+1. takes the excitation of the step from a transport-delay buffer (the delay of each muscle
+   rounded to whole physics steps: at 1 kHz, to 1 ms),
+2. advances activation exactly (critically damped 2nd-order low pass, input held over the
+   step),
+3. advances the mechanics by RK4 with the exact activation at the stage times, and
+4. (optional, off by default) advances fitness (Riener-form fatigue) exactly.
+
+Many steps run in one compiled CasADi call (``mapaccum``, JIT with gcc). The simulation is
+deterministic: the same inputs give bit-identical states. NaN excitations are treated as 0 (no
+stimulation) and excitations are clipped to [0, 1]; NaN exogenous inputs raise ``ValueError``.
+
+:func:`reference_integrate` is a high-accuracy reference (SciPy ``solve_ivp``, tight
+tolerances, integration split at every input discontinuity) used by the tests.
+"""
+
+import math
+
+import numpy as np
+
+from fes_model.conventions import NUM_MUSCLES
+from fes_model.dynamics import LegModel, NX_FULL, NX_MECH, NZ_PLANT
+from fes_model.gait import NW
+
+CHUNK_SIZES = (1000, 100, 10, 1)
+
+
+def sanitize_excitation(excitation):
+    """Return (excitation clipped to [0, 1] with NaN -> 0, number of NaN values replaced)."""
+    u = np.array(excitation, dtype=float).reshape(-1)
+    if u.size != NUM_MUSCLES:
+        raise ValueError(f'excitation must have {NUM_MUSCLES} values (hip flexor, hip '
+                         f'extensor, knee flexor, knee extensor), got {u.size}')
+    bad = ~np.isfinite(u)
+    n_bad = int(np.count_nonzero(bad & ~np.isposinf(u)))
+    u[np.isnan(u) | np.isneginf(u)] = 0.0
+    u[np.isposinf(u)] = 1.0
+    return np.clip(u, 0.0, 1.0), n_bad
+
+
+class Plant:
+    """Fixed-step simulation of one subject's leg.
+
+    Parameters
+    ----------
+    profile : SubjectProfile or LegModel
+        The simulated ('true') subject.
+    physics_rate_hz : float
+        Physics step rate, Hz (default 1000).
+    fatigue : bool
+        Enable the Riener-form fatigue (fitness) states.
+    integrator : str
+        ``'rk4'`` (default) or ``'rk2'`` for the mechanics.
+    jit : bool, optional
+        Compile the step with CasADi JIT (default: yes unless ``FES_MODEL_NO_JIT`` is set).
+    """
+
+    def __init__(self, profile, physics_rate_hz=1000.0, fatigue=False, integrator='rk4',
+                 jit=None):
+        """Create the plant at rest (leg hanging straight, no activation)."""
+        if not (math.isfinite(physics_rate_hz) and 50.0 <= physics_rate_hz <= 100000.0):
+            raise ValueError(f'physics_rate_hz = {physics_rate_hz} is out of range '
+                             '[50, 100000] Hz')
+        self.model = profile if isinstance(profile, LegModel) else LegModel(profile)
+        self.profile = self.model.profile
+        self.physics_rate_hz = float(physics_rate_hz)
+        self.dt_s = 1.0 / self.physics_rate_hz
+        self.fatigue = bool(fatigue)
+        self.integrator = integrator
+        self._jit = jit
+        self.delay_steps = np.rint(self.model.delay_s * self.physics_rate_hz).astype(int)
+        self._dmax = int(self.delay_steps.max())
+        self._chunks = {}
+        self.model.discrete_step(self.dt_s, self.fatigue, integrator)  # validates integrator
+        self.reset()
+
+    # -- state -------------------------------------------------------------------------------
+    def reset(self, x_mech=None, activation=None, fitness=None, time_s=0.0):
+        """Reset to a mechanical state; activations, delay buffer and time are cleared.
+
+        Parameters
+        ----------
+        x_mech : array_like of 4, optional
+            Thigh angle, thigh velocity, knee angle, knee velocity (default zeros).
+        activation : array_like of 4, optional
+            Initial activations (default zeros); their derivatives start at zero.
+        fitness : array_like of 4, optional
+            Initial fitness (default ones).
+        time_s : float
+            Simulation time after the reset, s.
+        """
+        z = np.zeros(NZ_PLANT)
+        if x_mech is not None:
+            x = np.asarray(x_mech, dtype=float).reshape(-1)
+            if x.size != NX_MECH or not np.all(np.isfinite(x)):
+                raise ValueError(f'x_mech must be {NX_MECH} finite values, got {x_mech!r}')
+            z[:NX_MECH] = x
+        if activation is not None:
+            z[4:NX_FULL:2] = sanitize_excitation(activation)[0]
+        z[NX_FULL:] = 1.0 if fitness is None else np.clip(np.asarray(fitness, float), 0, 1)
+        self._z = z
+        self._hist = np.zeros((NUM_MUSCLES, self._dmax))
+        self._start_time_s = float(time_s)
+        self._steps = 0
+        self._remainder_s = 0.0
+        self._last_u = np.zeros(NUM_MUSCLES)
+        self._last_w = np.zeros(NW)
+
+    @property
+    def state(self):
+        """Full state x_full (12): x_mech then (activation, derivative) per muscle."""
+        return self._z[:NX_FULL].copy()
+
+    @property
+    def x_mech(self):
+        """Mechanical state (4)."""
+        return self._z[:NX_MECH].copy()
+
+    @property
+    def activation(self):
+        """Activations (4) after activation dynamics, before fatigue."""
+        return self._z[4:NX_FULL:2].copy()
+
+    @property
+    def fitness(self):
+        """Fitness per muscle (1 = fresh)."""
+        return self._z[NX_FULL:].copy()
+
+    @property
+    def time_s(self):
+        """Simulation time, s (a whole number of physics steps after the reset)."""
+        return self._start_time_s + self._steps * self.dt_s
+
+    @property
+    def steps(self):
+        """Physics steps taken since the reset."""
+        return self._steps
+
+    # -- stepping ----------------------------------------------------------------------------
+    def _chunk(self, n):
+        """Compiled n-step function bound to preallocated buffers (no conversion per call)."""
+        if n not in self._chunks:
+            func = self.model.step_chunk(self.dt_s, n, self.fatigue, self._jit,
+                                         self.integrator)
+            z_in = np.zeros(NZ_PLANT)
+            u_flat = np.zeros(NUM_MUSCLES * n)
+            w_flat = np.zeros(NW * n)
+            z_flat = np.zeros(NZ_PLANT * n)
+            buf, evaluate = func.buffer()
+            buf.set_arg(0, memoryview(z_in))
+            buf.set_arg(1, memoryview(u_flat))
+            buf.set_arg(2, memoryview(w_flat))
+            buf.set_res(0, memoryview(z_flat))
+            self._chunks[n] = (buf, evaluate, z_in,
+                               u_flat.reshape((NUM_MUSCLES, n), order='F'),
+                               w_flat.reshape((NW, n), order='F'),
+                               z_flat.reshape((NZ_PLANT, n), order='F'))
+        return self._chunks[n]
+
+    def advance(self, excitation_seq, w_seq):
+        """Advance one physics step per column of ``excitation_seq`` (4 x n) and ``w_seq``.
+
+        Returns the plant states after each step, array (n, 16): x_full then fitness.
+        """
+        u_seq = np.asarray(excitation_seq, dtype=float)
+        w_seq = np.asarray(w_seq, dtype=float)
+        if u_seq.ndim != 2 or u_seq.shape[0] != NUM_MUSCLES:
+            raise ValueError(f'excitation_seq must be ({NUM_MUSCLES}, n), got {u_seq.shape}')
+        n = u_seq.shape[1]
+        if w_seq.shape != (NW, n):
+            raise ValueError(f'w_seq must be ({NW}, {n}), got {w_seq.shape}')
+        if not np.all(np.isfinite(w_seq)):
+            raise ValueError('w_seq contains NaN or inf; the gait inputs must be finite')
+        u_seq = np.clip(np.nan_to_num(u_seq, nan=0.0, posinf=1.0, neginf=0.0), 0.0, 1.0)
+        if n == 0:
+            return np.zeros((0, NZ_PLANT))
+        seq = np.concatenate([self._hist, u_seq], axis=1)
+        delayed = np.empty_like(u_seq)
+        for i in range(NUM_MUSCLES):
+            start = self._dmax - self.delay_steps[i]
+            delayed[i] = seq[i, start:start + n]
+        if self._dmax:
+            self._hist = seq[:, -self._dmax:].copy()
+        out = np.empty((n, NZ_PLANT))
+        done = 0
+        z = self._z
+        for size in CHUNK_SIZES:
+            while n - done >= size:
+                buf, evaluate, z_in, u_buf, w_buf, z_out = self._chunk(size)
+                z_in[:] = z
+                u_buf[:] = delayed[:, done:done + size]
+                w_buf[:] = w_seq[:, done:done + size]
+                evaluate()
+                if buf.ret() != 0:
+                    raise RuntimeError(f'plant step evaluation failed (code {buf.ret()})')
+                out[done:done + size] = z_out.T
+                z = z_out[:, -1].copy()
+                done += size
+        self._z = np.array(z, dtype=float)
+        self._steps += n
+        self._last_u = u_seq[:, -1].copy()
+        self._last_w = w_seq[:, -1].copy()
+        if not np.all(np.isfinite(self._z)):
+            raise FloatingPointError(
+                f'plant state became non-finite at t = {self.time_s:.4f} s; the inputs drove '
+                'the model out of its valid range (check the gait inputs and the profile)')
+        return out
+
+    def step(self, excitation, w, duration_s):
+        """Hold ``excitation`` (4) and ``w`` (8) for ``duration_s`` and advance.
+
+        The duration is taken in whole physics steps; the fraction left over is carried to the
+        next call, so the simulated time stays exact over many calls. Returns ``state``.
+        """
+        if not (math.isfinite(duration_s) and duration_s >= 0.0):
+            raise ValueError(f'duration_s must be finite and >= 0, got {duration_s}')
+        u, _ = sanitize_excitation(excitation)
+        w_vec = np.asarray(w, dtype=float).reshape(-1)
+        if w_vec.size != NW:
+            raise ValueError(f'w must have {NW} values in the order of W_NAMES, got '
+                             f'{w_vec.size}')
+        total = duration_s * self.physics_rate_hz + self._remainder_s
+        n = int(math.floor(total + 1e-9))
+        self._remainder_s = max(total - n, 0.0)
+        self.advance(np.repeat(u[:, None], n, axis=1), np.repeat(w_vec[:, None], n, axis=1))
+        return self.state
+
+    # -- outputs -----------------------------------------------------------------------------
+    def outputs(self, w=None):
+        """Activations, torques and joint angles at the current state (dict of arrays).
+
+        ``w`` defaults to the last exogenous input the plant was stepped with.
+        """
+        w_vec = self._last_w if w is None else np.asarray(w, dtype=float)
+        x = self.x_mech
+        a_eff = self.activation * self.fitness
+        terms = self.model.terms_numeric(x, a_eff, w_vec)
+        return {
+            'time_s': self.time_s,
+            'thigh_angle_rad': x[0],
+            'thigh_velocity_rad_s': x[1],
+            'hip_angle_rad': x[0] + w_vec[0],
+            'hip_velocity_rad_s': x[1] + w_vec[1],
+            'knee_angle_rad': x[2],
+            'knee_velocity_rad_s': x[3],
+            'trunk_angle_rad': w_vec[0],
+            'activation': self.activation,
+            'effective_activation': a_eff,
+            'fitness': self.fitness,
+            'excitation': self._last_u.copy(),
+            'muscle_torque_nm': terms['muscle_torque'],
+            'tau_active_nm': terms['tau_active'],
+            'tau_passive_nm': terms['tau_passive'],
+            'tau_net_nm': terms['tau_net'],
+            'tau_grf_nm': terms['tau_grf'],
+            'w': w_vec.copy(),
+        }
+
+    # -- convenience -------------------------------------------------------------------------
+    def simulate(self, excitation, trajectory, x_mech0=None, control_step_s=0.02):
+        """Simulate over a :class:`fes_model.gait.GaitTrajectory` from a reset.
+
+        Parameters
+        ----------
+        excitation : array_like (N, 4) or callable
+            Excitation at the trajectory samples (held until the next sample), or a function
+            ``f(time_s, plant) -> excitation(4)`` called every ``control_step_s``.
+        trajectory : GaitTrajectory
+            Supplies the exogenous inputs w (interpolated at the physics rate).
+        x_mech0 : array_like of 4, optional
+            Initial state; default: the trajectory's first hip and knee angles and velocities.
+        control_step_s : float
+            Control interval for a callable ``excitation``, s.
+
+        Returns
+        -------
+        dict
+            ``time_s`` (n+1), ``z`` (n+1, 16), ``hip_angle_rad``, ``knee_angle_rad`` (n+1).
+        """
+        w_all = trajectory.inputs_w()
+        if x_mech0 is None:
+            x_mech0 = LegModel.state_from_joint_angles(
+                trajectory.hip_angle_rad[0], trajectory.hip_velocity_rad_s[0],
+                trajectory.knee_angle_rad[0], trajectory.knee_velocity_rad_s[0], w_all[0])
+        t0 = float(trajectory.time_s[0])
+        self.reset(x_mech=x_mech0, time_s=t0)
+        n = int(math.floor(trajectory.duration_s * self.physics_rate_hz + 1e-9))
+        t_steps = t0 + np.arange(n) * self.dt_s
+        w_seq = np.column_stack([np.interp(t_steps, trajectory.time_s, w_all[:, j])
+                                 for j in range(NW)]).T
+        z0 = self._z.copy()
+        if callable(excitation):
+            per = max(1, int(round(control_step_s * self.physics_rate_hz)))
+            parts = []
+            for start in range(0, n, per):
+                stop = min(start + per, n)
+                u, _ = sanitize_excitation(excitation(self.time_s, self))
+                parts.append(self.advance(np.repeat(u[:, None], stop - start, axis=1),
+                                          w_seq[:, start:stop]))
+            z = np.concatenate(parts) if parts else np.zeros((0, NZ_PLANT))
+        else:
+            exc = np.asarray(excitation, dtype=float)
+            if exc.shape != (len(trajectory.time_s), NUM_MUSCLES):
+                raise ValueError(f'excitation array must be ({len(trajectory.time_s)}, '
+                                 f'{NUM_MUSCLES}), got {exc.shape}')
+            idx = np.clip(np.searchsorted(trajectory.time_s, t_steps + 1e-12, side='right')
+                          - 1, 0, len(trajectory.time_s) - 1)
+            z = self.advance(exc[idx].T, w_seq)
+        z = np.vstack([z0, z])
+        time = t0 + np.arange(n + 1) * self.dt_s
+        w_at = np.column_stack([np.interp(time, trajectory.time_s, w_all[:, j])
+                                for j in range(NW)])
+        return {'time_s': time, 'z': z, 'hip_angle_rad': z[:, 0] + w_at[:, 0],
+                'knee_angle_rad': z[:, 2]}
+
+
+def reference_integrate(model, x_full0, t_end_s, excitation_fn, w_fn, breakpoints_s=(),
+                        t_eval=None, rtol=1e-11, atol=1e-11):
+    """High-accuracy reference integration of ``model.f_full`` with a continuous delay.
+
+    Parameters
+    ----------
+    model : LegModel
+        The model.
+    x_full0 : array_like of 12
+        Initial full state at t = 0.
+    t_end_s : float
+        End time, s.
+    excitation_fn : callable
+        ``excitation_fn(t) -> excitation(4)`` before the delay, piecewise constant between
+        ``breakpoints_s``; the delayed
+        input of muscle i is ``excitation_fn(t - delay_i)[i]`` (0 for t - delay_i < 0).
+    w_fn : callable
+        ``w_fn(t) -> w(8)``.
+    breakpoints_s : sequence of float
+        Times where ``excitation_fn`` or ``w_fn`` jump (the integration is split there and at
+        the same times plus each delay).
+    t_eval : array_like, optional
+        Output times (default: ``t_end_s`` only).
+    rtol, atol : float
+        Tolerances of ``scipy.integrate.solve_ivp`` (DOP853).
+
+    Returns
+    -------
+    (numpy.ndarray, numpy.ndarray)
+        Times and states (len(t_eval), 12).
+    """
+    from scipy.integrate import solve_ivp
+
+    delays = model.delay_s
+
+    def delayed_u(t):
+        out = np.zeros(NUM_MUSCLES)
+        for i in range(NUM_MUSCLES):
+            td = t - delays[i]
+            if td >= 0.0:
+                out[i] = excitation_fn(td)[i]
+        return out
+
+    cuts = {0.0, float(t_end_s)}
+    for b in breakpoints_s:
+        for d in (0.0, *delays):
+            if 0.0 < b + d < t_end_s:
+                cuts.add(float(b + d))
+    for d in delays:
+        if 0.0 < d < t_end_s:
+            cuts.add(float(d))
+    cuts = sorted(cuts)
+    t_eval = np.array([t_end_s] if t_eval is None else t_eval, dtype=float)
+    results = np.full((t_eval.size, NX_FULL), np.nan)
+    x = np.asarray(x_full0, dtype=float)
+    for a, b in zip(cuts[:-1], cuts[1:]):
+        mid = 0.5 * (a + b)
+        frozen_u = delayed_u(mid)  # piecewise constant inputs: evaluate inside the segment
+
+        def seg_rhs(t, xx, frozen_u=frozen_u):
+            return model.xdot_full_numeric(xx, frozen_u, w_fn(t))
+
+        sol = solve_ivp(seg_rhs, (a, b), x, method='DOP853', rtol=rtol, atol=atol,
+                        dense_output=True)
+        if not sol.success:
+            raise RuntimeError(f'reference integration failed on [{a}, {b}]: {sol.message}')
+        mask = (t_eval >= a) & (t_eval <= b)
+        if np.any(mask):
+            results[mask] = sol.sol(t_eval[mask]).T
+        x = sol.y[:, -1]
+    return t_eval, results
