@@ -27,6 +27,8 @@ setup(
     tests_require=['pytest'],
     entry_points={
         'console_scripts': [
+            'stimulator_bridge = fes_stimulator_bridge.bridge_node:main',
+            'sciencemode2_emulator = fes_stimulator_bridge.emulator:main',
         ],
     },
 )
