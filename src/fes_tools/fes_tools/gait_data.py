@@ -122,3 +122,66 @@ def read_bag_metadata(path) -> dict:
     if not meta_path.is_file():
         raise BagError(f'{meta_path} is missing; run `bag_repair {path}`')
     return yaml.safe_load(meta_path.read_text(encoding='utf-8'))['rosbag2_bagfile_information']
+
+
+# Fields of one fes_msgs/GaitSample, in message order.
+PREVIEW_FIELDS = ('time_from_stamp_s', 'hip_angle_rad', 'hip_velocity_rad_s', 'knee_angle_rad',
+                  'knee_velocity_rad_s', 'trunk_angle_rad', 'hip_acceleration_x_m_s2',
+                  'hip_acceleration_y_m_s2', 'in_stance', 'grf_x_n', 'grf_y_n', 'cop_x_m',
+                  'cop_y_m', 'events')
+
+
+def cycle_window(traj):
+    """Return (start, period) in s of the whole gait cycles (first to last heel strike).
+
+    Returns (first time, duration) when the trajectory has fewer than two heel strikes.
+    """
+    from fes_model.gait import EVENT_HEEL_STRIKE
+
+    strikes = traj.time_s[(np.asarray(traj.events) & EVENT_HEEL_STRIKE) > 0]
+    if len(strikes) >= 2:
+        return float(strikes[0]), float(strikes[-1] - strikes[0])
+    return float(traj.time_s[0]), traj.duration_s
+
+
+def preview_window(traj, t_s, horizon_s, step_s, periodic=False) -> dict:
+    """Sample the gait at ``t_s`` and over the preview window that follows.
+
+    Sample k is at ``t_s + k * step_s`` for k = 0 .. round(horizon_s / step_s), so the window
+    holds ``1 + round(horizon_s / step_s)`` samples (31 for 0.6 s at 0.02 s). Continuous values
+    are interpolated linearly; ``in_stance`` is taken from the nearest earlier sample;
+    ``events`` of sample k >= 1 collects (bitwise or) every event in ``(t_{k-1}, t_k]`` so no
+    heel strike or toe off is lost when the step is coarser than the recording. Beyond the end
+    the last sample is held, unless ``periodic``: then time wraps over the whole gait cycles
+    (:func:`cycle_window`).
+
+    Returns
+    -------
+    dict
+        Arrays keyed by :data:`PREVIEW_FIELDS`; ``time_from_stamp_s`` = k * step_s.
+    """
+    if step_s <= 0 or horizon_s < 0:
+        raise ValueError(f'preview step {step_s} s must be > 0 and horizon {horizon_s} s >= 0')
+    n = int(round(horizon_s / step_s))
+    offsets = step_s * np.arange(n + 1)
+    times = float(t_s) + offsets
+    if periodic:
+        start, period = cycle_window(traj)
+        times = start + np.mod(times - start, period)
+    values = traj.sample(times)
+    out = {'time_from_stamp_s': offsets}
+    for name in PREVIEW_FIELDS[1:]:
+        out[name] = np.asarray(values[name])
+    events = np.asarray(traj.events, dtype=np.uint8)
+    idx = np.searchsorted(traj.time_s, times + 1e-9, side='right') - 1
+    collected = np.zeros(len(times), dtype=np.uint8)
+    for k in range(len(times)):
+        if k == 0 or idx[k] < idx[k - 1]:
+            lo = max(idx[k], 0)
+        else:
+            lo = idx[k - 1] + 1
+        hi = idx[k]
+        if hi >= lo >= 0:
+            collected[k] = np.bitwise_or.reduce(events[lo:hi + 1])
+    out['events'] = collected
+    return out
