@@ -1,0 +1,68 @@
+"""Every executable resolves through the ament index (as ``ros2 run`` does) and starts."""
+
+import os
+import signal
+import subprocess
+
+import pytest
+from ament_index_python.packages import get_package_prefix
+from fes_tools.launch import ProcessGroup, wait_for_nodes
+from fes_tools.testing import child_env
+
+PACKAGES = ('fes_model', 'fes_controller', 'fes_stimulator_bridge', 'fes_tools')
+# Node executables: (package, executable, node name, extra ros args).
+NODES = (
+    ('fes_model', 'plant', 'plant'),
+    ('fes_controller', 'controller', 'controller'),
+    ('fes_stimulator_bridge', 'stimulator_bridge', 'stimulator_bridge'),
+)
+
+
+def _installed():
+    found = []
+    for package in PACKAGES:
+        lib_dir = os.path.join(get_package_prefix(package), 'lib', package)
+        if os.path.isdir(lib_dir):
+            for name in sorted(os.listdir(lib_dir)):
+                path = os.path.join(lib_dir, name)
+                if os.path.isfile(path) and os.access(path, os.X_OK):
+                    found.append((package, name))
+    return found
+
+
+INSTALLED = _installed()
+NODE_KEYS = {(p, e) for p, e, _ in NODES}
+
+
+def test_node_executables_installed():
+    """The three node executables are where ``ros2 run`` looks for them."""
+    assert NODE_KEYS <= set(INSTALLED), f'installed: {INSTALLED}'
+
+
+@pytest.mark.parametrize('package,executable',
+                         [k for k in INSTALLED if k not in NODE_KEYS])
+def test_command_line_tools_answer_help(package, executable):
+    """Every non-node executable answers ``--help`` with exit code 0 and a usage text."""
+    path = os.path.join(get_package_prefix(package), 'lib', package, executable)
+    result = subprocess.run([path, '--help'], capture_output=True, text=True, timeout=60,
+                            env=child_env())
+    assert result.returncode == 0, result.stdout + result.stderr
+    assert 'usage' in (result.stdout + result.stderr).lower()
+
+
+@pytest.mark.parametrize('package,executable,node_name', NODES)
+def test_node_starts_and_stops_cleanly(package, executable, node_name, ros_node, tmp_path):
+    """The node appears in the ROS graph and exits with code 0 on SIGINT."""
+    group = ProcessGroup(tmp_path)
+    params = os.path.join(os.path.dirname(__file__), '..', 'config', 'params',
+                          'able_bodied.yaml')
+    proc = group.start_node(node_name, package, executable,
+                            ['--ros-args', '--params-file', params])
+    try:
+        wait_for_nodes(ros_node, [node_name], timeout_s=30.0, group=group)
+    finally:
+        proc.popen.send_signal(signal.SIGINT)
+        code = group.stop(proc)
+    log = proc.log_path.read_text()
+    assert code == 0, log
+    assert 'Traceback' not in log, log
