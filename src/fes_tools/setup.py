@@ -33,6 +33,8 @@ setup(
             'gait_player = fes_tools.player:gait_main',
             'bag_repair = fes_tools.bag_io:repair_main',
             'gait_convert = fes_tools.gait_convert:main',
+            'report = fes_tools.report:main',
+            'closed_loop = fes_tools.demo:main',
         ],
     },
 )

@@ -67,7 +67,8 @@ def _reset_plant(probe, trajectory, timeout_s=10.0):
     probe.destroy_client(client)
 
 
-def run_subject(subject, run_dir, gait_bag, transport='mock', serial_port='', probe=None):
+def run_subject(subject, run_dir, gait_bag, transport='mock', serial_port='', probe=None,
+                preview_horizon_s=0.6):
     """Run the closed loop for one subject; return the path of the recorded bag.
 
     Raises
@@ -83,10 +84,11 @@ def run_subject(subject, run_dir, gait_bag, transport='mock', serial_port='', pr
     trajectory = load_reference_gait(gait_bag)
     group = ProcessGroup(run_dir / 'logs')
     emulator_link = run_dir / 'sciencemode2_pty'
-    bridge_args = ['--ros-args', '--params-file', params, '-p', f'transport:={"mock" if transport == "mock" else "serial"}']
+    bridge_transport = 'mock' if transport == 'mock' else 'serial'
+    bridge_args = ['--ros-args', '--params-file', params, '-p', f'transport:={bridge_transport}']
     try:
         recorder = group.start_node('recorder', 'fes_tools', 'recorder',
-                                    ['--output', str(bag_dir), '--all'])
+                                    ['--output', str(bag_dir)])
         if transport == 'serial_emulator':
             group.start_node('emulator', 'fes_stimulator_bridge', 'sciencemode2_emulator',
                              ['--link', str(emulator_link)])
@@ -104,8 +106,9 @@ def run_subject(subject, run_dir, gait_bag, transport='mock', serial_port='', pr
         _reset_plant(probe, trajectory)
         _progress(f'{subject}: nodes up, playing {gait_bag or "the reference gait"} '
                   f'({trajectory.duration_s:.2f} s)')
-        player = group.start_node('player', 'fes_tools', 'player',
-                                  [str(gait_bag), '--gait', '--exit-at-end'])
+        player = group.start_node('player', 'fes_tools', 'gait_player', [
+            '--ros-args', '-p', f'bag:={gait_bag}', '-p', 'exit_at_end:=true',
+            '-p', f'preview_horizon_s:={preview_horizon_s}'])
         start = time.monotonic()
         while player.alive():
             group.check_alive()
