@@ -1,0 +1,162 @@
+"""Transports: mock device and ScienceMode2 over the emulator's pty, with injected faults."""
+
+import os
+import time
+
+from fes_model.profile import RecruitmentCalibration
+import pytest
+
+from fes_stimulator_bridge import core, safety
+from fes_stimulator_bridge import sciencemode2 as sm2
+from fes_stimulator_bridge import transport as tp
+from fes_stimulator_bridge.device import RehaStim2Device
+from fes_stimulator_bridge.emulator import Emulator
+
+CFG = sm2.ChannelListConfig((1, 2, 3, 4), sm2.main_time_code(0.03), sm2.inter_pulse_code(0.008))
+CAL = RecruitmentCalibration('pulse_width', 60.0, 350.0, 60.0, 15.0, 80.0, 300.0, 33.0)
+PULSES = [(0, 200, 40)] * 4
+
+
+def _wait(predicate, timeout_s=2.0):
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        if predicate():
+            return True
+        time.sleep(0.005)
+    return predicate()
+
+
+def test_device_watchdog_stops_stimulation_after_1200_ms():
+    sent = []
+    dev = RehaStim2Device(sent.append, 0.0)
+    dev.poll(0.0)
+    assert sm2.decode(sent[0]).command == sm2.INIT
+    dev.receive(sm2.init_ack(0), 0.0)
+    dev.receive(sm2.init_channel_list_mode(1, CFG), 0.01)
+    dev.receive(sm2.start_channel_list_mode(2, PULSES), 0.02)
+    assert dev.stimulating
+    dev.poll(1.2)
+    assert dev.stimulating
+    dev.poll(1.2201)
+    assert not dev.stimulating and dev.watchdog_expirations == 1
+    assert sm2.decode(sent[-1]).command == sm2.INIT      # asks to reconnect
+
+
+def test_mock_keepalive_keeps_the_device_alive():
+    t = tp.make_mock_transport(keepalive_s=0.5)
+    t.open(CFG)
+    try:
+        t.update(PULSES)
+        time.sleep(1.7)
+        assert t.fault() is None and t.link.device.watchdog_expirations == 0
+        assert t.link.device.stimulating
+        times = [rx for rx, p in t.link.device.received]
+        gaps = [b - a for a, b in zip(times, times[1:])]
+        assert max(gaps) <= sm2.WATCHDOG_TIMEOUT_S / 2
+    finally:
+        t.close()
+
+
+@pytest.mark.parametrize('fault,code', [('no_ack', safety.FAULT_NO_ACK),
+                                        ('negative_ack', safety.FAULT_NEGATIVE_ACK)])
+def test_mock_ack_faults(fault, code):
+    t = tp.make_mock_transport()
+    t.open(CFG)
+    try:
+        t.link.device.inject(fault)
+        with pytest.raises(tp.TransportFault) as info:
+            t.update(PULSES)
+        assert info.value.code == code and t.fault().code == code
+        with pytest.raises(tp.TransportFault):   # stays faulted: no reconnect without reset
+            t.update(PULSES)
+    finally:
+        t.close()
+
+
+@pytest.mark.parametrize('fault,code', [('electrode_error', safety.FAULT_ELECTRODE_ERROR),
+                                        ('emergency_stop', safety.FAULT_DEVICE_EMERGENCY_STOP)])
+def test_mock_stimulation_errors(fault, code):
+    t = tp.make_mock_transport()
+    t.open(CFG)
+    try:
+        t.update(PULSES)
+        with t.link._lock:
+            t.link.device.inject(fault)
+        assert _wait(lambda: t.fault() is not None)
+        assert t.fault().code == code and not t.link.device.stimulating
+    finally:
+        t.close()
+
+
+def test_mock_unplugged_is_device_lost():
+    t = tp.make_mock_transport()
+    t.open(CFG)
+    try:
+        t.link.unplug()
+        assert _wait(lambda: t.fault() is not None)
+        assert t.fault().code == safety.FAULT_DEVICE_LOST
+    finally:
+        t.close()
+
+
+def _serial_core(link):
+    limits = safety.SafetyLimits([400.0] * 4, [70.0] * 4, [1e6] * 4, [1e6] * 4, 0.5)
+    cfg = core.BridgeConfig(limits, (CAL,) * 4, frequency_hz=33.0)
+    bc = core.BridgeCore(cfg, lambda: tp.make_serial_transport(link, init_timeout_s=3.0))
+    bc.configure()
+    bc.activate()
+    return bc
+
+
+@pytest.mark.parametrize('fault,code', [('no_ack', safety.FAULT_NO_ACK),
+                                        ('negative_ack', safety.FAULT_NEGATIVE_ACK),
+                                        ('garbage', safety.FAULT_GARBAGE_RESPONSE),
+                                        ('vanish', safety.FAULT_DEVICE_LOST)])
+def test_serial_faults_through_the_emulator_then_reset(tmp_path, fault, code):
+    link = str(tmp_path / 'rehastim2')
+    emu = Emulator(link)
+    emu.start()
+    bc = _serial_core(link)
+    try:
+        delivered, reason = bc.handle_excitation([0.5] * 4)
+        assert reason is None and emu.device.stimulating
+        assert emu.device.pulses[0] == (0, 205, 60)
+        if fault == 'vanish':
+            emu.vanish()
+            assert _wait(lambda: bc.tick() is not None)
+        else:
+            emu.inject(fault)
+            delivered, reason = bc.handle_excitation([0.6] * 4)
+            assert delivered is not None and delivered.pulse_width_us == [0] * 4
+        st_ = bc.status()
+        assert st_.state == core.STATE_FAULT and st_.fault == code, st_.fault_reason
+        assert st_.pulse_width_us == [0.0] * 4
+        assert bc.handle_excitation([0.5] * 4)[0] is None          # latched
+        if fault == 'vanish':
+            emu = Emulator(link)      # plug a device in again at the same path
+            emu.start()
+        else:
+            emu.clear_faults()
+        ok, message = bc.reset()
+        assert ok, message
+        delivered, reason = bc.handle_excitation([0.5] * 4)
+        assert reason is None and _wait(lambda: emu.device.stimulating)
+    finally:
+        bc.cleanup()
+        emu.stop()
+    assert not os.path.exists(link)
+
+
+def test_serial_open_fails_cleanly_on_a_missing_port(tmp_path):
+    t = tp.make_serial_transport(str(tmp_path / 'none'), init_timeout_s=0.2)
+    with pytest.raises(tp.TransportError, match='cannot open serial port'):
+        t.open(CFG)
+    emu = Emulator()
+    port = emu.start()
+    emu.inject('silent')
+    t = tp.make_serial_transport(port, init_timeout_s=0.3)
+    try:
+        with pytest.raises(tp.TransportError, match='no Init'):
+            t.open(CFG)
+    finally:
+        emu.stop()
