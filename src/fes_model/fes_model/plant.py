@@ -86,7 +86,8 @@ class Plant:
         x_mech : array_like of 4, optional
             Thigh angle, thigh velocity, knee angle, knee velocity (default zeros).
         activation : array_like of 4, optional
-            Initial activations (default zeros); their derivatives start at zero.
+            Initial activations (default zeros); their derivatives start at zero and the
+            delay buffer is filled with the same values (a steady state).
         fitness : array_like of 4, optional
             Initial fitness (default ones).
         time_s : float
@@ -98,11 +99,14 @@ class Plant:
             if x.size != NX_MECH or not np.all(np.isfinite(x)):
                 raise ValueError(f'x_mech must be {NX_MECH} finite values, got {x_mech!r}')
             z[:NX_MECH] = x
+        hist = np.zeros((NUM_MUSCLES, self._dmax))
         if activation is not None:
-            z[4:NX_FULL:2] = sanitize_excitation(activation)[0]
+            act = sanitize_excitation(activation)[0]
+            z[4:NX_FULL:2] = act
+            hist[:] = act[:, None]
         z[NX_FULL:] = 1.0 if fitness is None else np.clip(np.asarray(fitness, float), 0, 1)
         self._z = z
-        self._hist = np.zeros((NUM_MUSCLES, self._dmax))
+        self._hist = hist
         self._start_time_s = float(time_s)
         self._steps = 0
         self._remainder_s = 0.0
