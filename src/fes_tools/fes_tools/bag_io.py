@@ -581,7 +581,8 @@ def decode_messages(bag_path, topics=None):
     for raw in reader.messages(topics=topics):
         if raw.topic not in decoders:
             info = reader.topics[raw.topic]
-            schema = Schema(id=1, name=info.type, encoding='ros2msg',
+            # distinct ids: DecoderFactory caches decoders by schema id
+            schema = Schema(id=len(decoders) + 1, name=info.type, encoding='ros2msg',
                             data=info.schema_text.encode('utf-8'))
             decoders[raw.topic] = factory.decoder_for('cdr', schema)
         yield raw, decoders[raw.topic](raw.data)

@@ -469,10 +469,11 @@ def make_gait_player_node(params=None):
                 t0 = t[0]
                 for ts in t:
                     target = start + (ts - t0) / self.rate
+                    msg = self.build(ts)
                     wait_until(target)
                     if should_stop():
                         return count
-                    msg = self.build(ts)
+                    msg.header.stamp = self.get_clock().now().to_msg()
                     self.stats.lateness_s.append(time.perf_counter() - target)
                     self.pub.publish(msg)
                     count += 1
