@@ -239,8 +239,15 @@ def fit_least_squares(residual, specs, measured, test_kind, *, max_relative_ci=0
     tau = min(tau, n / (p + 2.0))
     inflation = math.sqrt(tau)
     n_eff = n / tau
-    jtj = jac.T @ jac
-    cov = s2 * np.linalg.pinv(jtj) * inflation ** 2
+    # Covariance through the SVD of the column-scaled Jacobian: a (near) null direction gets a
+    # huge variance instead of being dropped (as a pseudo-inverse would), so parameters that
+    # the data only determine in combination show wide intervals.
+    col = np.linalg.norm(jac, axis=0)
+    col_safe = np.where(col > 0.0, col, 1.0)
+    _, sing, vt = np.linalg.svd(jac / col_safe, full_matrices=False)
+    floor = max(float(sing.max()) if sing.size else 1.0, 1e-300) * 1e-12
+    inv_jtj = (vt.T / np.maximum(sing, floor) ** 2) @ vt
+    cov = s2 * inv_jtj / np.outer(col_safe, col_safe) * inflation ** 2
     se = np.sqrt(np.maximum(np.diag(cov), 0.0))
     t_crit = float(stats.t.ppf(0.975, max(n_eff - p, 1.0)))
     fitted = measured + res
