@@ -22,7 +22,7 @@ TALKER = Path('/work/shared/reference/rosbag2_talker')
 
 @pytest.fixture(scope='module', autouse=True)
 def ros_domain():
-    os.environ['ROS_DOMAIN_ID'] = str(random.randint(161, 230))
+    os.environ['ROS_DOMAIN_ID'] = str(random.randint(1, 100))
     rclpy.init()
     yield
     rclpy.try_shutdown()

@@ -22,7 +22,7 @@ DEEP_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5000,
 
 @pytest.fixture(scope='module', autouse=True)
 def ros_domain():
-    os.environ['ROS_DOMAIN_ID'] = str(random.randint(101, 160))
+    os.environ['ROS_DOMAIN_ID'] = str(random.randint(1, 100))
     rclpy.init()
     yield
     rclpy.try_shutdown()
