@@ -162,14 +162,15 @@ class StimulatorBridgeNode(Node):
         """Build the configuration and open the transport."""
         try:
             config = self._build_config()
-            self.core = core.BridgeCore(config, self._transport_factory)
-            self.core.configure()
+            bridge = core.BridgeCore(config, self._transport_factory)
+            bridge.configure()
         except (core.ConfigurationError, transport.TransportError, ValueError, OSError,
                 ImportError, TypeError, KeyError) as exc:
             self._fail_reason = f'{type(exc).__name__}: {exc}'
             self.get_logger().error(f'configure failed: {self._fail_reason}')
             self._publish_status(force=True)
             return TransitionCallbackReturn.FAILURE
+        self.core = bridge
         self._fail_reason = ''
         self.get_logger().info(f'configured: transport {self.core.transport_name}, '
                                f'{self.core.config.frequency_hz:.1f} Hz, channels '
@@ -336,6 +337,11 @@ def main(args=None):
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except Exception:  # noqa: BLE001
+        # SIGINT/SIGTERM shut the context down while a callback was publishing (RCLError);
+        # anything else, with the context still valid, is a real error.
+        if rclpy.ok():
+            raise
     finally:
         if node is not None:
             node.shutdown_output()
