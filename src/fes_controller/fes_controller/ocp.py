@@ -1,0 +1,519 @@
+"""Receding-horizon optimal control problem of the paper's eq. 8 (pure core, no rclpy).
+
+Cost (eq. 8, discretised with the control step ``h``)::
+
+    R = sum_k h * ( lambda1 * ((hip_ref_k - hip_k) / hip_max)^2
+                  + ((knee_ref_k - knee_k) / knee_max)^2
+                  + lambda2 * sum_i u_i,k^2 )
+
+with tracking terms at the predicted samples k = 1..N and excitation terms on the N commands
+u_0..u_{N-1}, each in [0, 1].
+
+Prediction: the model of ``fes_model.dynamics`` (``f_full`` with activation states, or ``f_mech``
+with activations as the control), integrated by RK4 over each step with the gait inputs ``w``
+interpolated linearly between the samples. The excitation reaches muscle ``i`` after
+``d_i = ceil(delay_i / h)`` steps: over step ``k < d_i`` it is a command already sent (known),
+over step ``k >= d_i`` it is the decision ``u_{k - d_i}``.
+
+Two solvers of the same problem:
+
+- ``'fast'``: real-time iteration. One Gauss-Newton SQP step per sample on the single-shooting
+  (condensed) problem: a C function compiled with gcc builds the dense QP (Hessian ``J^T J`` and
+  gradient ``J^T r`` of the least-squares residuals ``r``) and the box-constrained QP is solved by
+  DAQP (dual active set, warm structure of a small dense QP).
+- ``'ipopt'``: multiple shooting NLP with the exact Hessian solved by IPOPT to convergence.
+
+Both are built once and warm-started by shifting the previous solution.
+"""
+
+from dataclasses import dataclass, field
+import hashlib
+import math
+import os
+import pathlib
+import subprocess
+import time
+
+import casadi as ca
+import numpy as np
+
+from .boxqp import FREE, LOWER, solve_box_qp, UPPER
+
+NU = 4
+NW = 8
+# Index of the trunk angle and velocity in w (fes_model.gait.W_NAMES).
+W_TRUNK_ANGLE = 0
+W_TRUNK_VELOCITY = 1
+# Index of thigh angle/velocity and knee angle/velocity in the mechanical state.
+X_THIGH, X_THIGH_VEL, X_KNEE, X_KNEE_VEL = 0, 1, 2, 3
+
+SOLVERS = ('fast', 'ipopt')
+MODELS = ('full', 'reduced')
+
+
+class ControllerConfigError(ValueError):
+    """A controller setting is out of its range; the message names it and the allowed values."""
+
+
+@dataclass
+class MpcSettings:
+    """Settings of the receding-horizon problem (SI units)."""
+
+    horizon_steps: int = 25
+    step_s: float = 0.02
+    lambda1: float = 0.5
+    lambda2: float = 0.5
+    model: str = 'full'
+    solver: str = 'fast'
+    # RK4 substeps per control step in the prediction.
+    substeps: int = 1
+    # SQP iterations per sample of the fast path (1 = real-time iteration).
+    fast_iterations: int = 1
+    ipopt_tol: float = 1e-8
+    ipopt_max_iter: int = 200
+    # Compile the fast path's QP builder with gcc (else CasADi's virtual machine evaluates it).
+    compile_c: bool = True
+    max_consecutive_failures: int = 5
+
+    def validate(self):
+        """Raise ControllerConfigError naming the first bad setting and its allowed range."""
+        if self.solver not in SOLVERS:
+            raise ControllerConfigError(
+                f"solver must be one of {SOLVERS}, got '{self.solver}'")
+        if self.model not in MODELS:
+            raise ControllerConfigError(f"model must be one of {MODELS}, got '{self.model}'")
+        if not 2 <= int(self.horizon_steps) <= 200:
+            raise ControllerConfigError(
+                f'horizon_steps must be in [2, 200], got {self.horizon_steps}')
+        if not 0.001 <= float(self.step_s) <= 0.2:
+            raise ControllerConfigError(f'step_s must be in [0.001, 0.2] s, got {self.step_s}')
+        for name in ('lambda1', 'lambda2'):
+            value = float(getattr(self, name))
+            if not (math.isfinite(value) and 0.0 <= value <= 1e3):
+                raise ControllerConfigError(f'{name} must be in [0, 1000], got {value}')
+        if not 1 <= int(self.substeps) <= 20:
+            raise ControllerConfigError(f'substeps must be in [1, 20], got {self.substeps}')
+        if not 1 <= int(self.fast_iterations) <= 50:
+            raise ControllerConfigError(
+                f'fast_iterations must be in [1, 50], got {self.fast_iterations}')
+        if int(self.max_consecutive_failures) < 1:
+            raise ControllerConfigError(
+                f'max_consecutive_failures must be >= 1, got {self.max_consecutive_failures}')
+        return self
+
+
+@dataclass
+class ProblemData:
+    """Numeric data of one horizon problem.
+
+    Attributes
+    ----------
+    x0 : ndarray (nx,)
+        Current state of the prediction model (mechanical state, then activations for 'full').
+    past_excitation : ndarray (4, max_delay_steps)
+        Commands already sent, oldest first; column -1 is the most recent command.
+    w : ndarray (N + 1, 8)
+        Gait inputs at the horizon samples t_0..t_N (order of ``fes_model.gait.W_NAMES``).
+    reference : ndarray (N, 2)
+        Desired hip and knee angles at t_1..t_N, rad.
+    angle_max_rad : tuple of float
+        Eq. 8 normalisers (max |hip reference|, max |knee reference|), rad.
+    """
+
+    x0: np.ndarray
+    past_excitation: np.ndarray
+    w: np.ndarray
+    reference: np.ndarray
+    angle_max_rad: tuple
+
+
+@dataclass
+class SolveResult:
+    """Outcome of one solve: a status, never an exception."""
+
+    success: bool
+    return_status: str
+    iterations: int
+    solve_time_s: float
+    # Planned commands u_0..u_{N-1}, (N, 4), within [0, 1].
+    excitation: np.ndarray
+    # Predicted states at t_0..t_N, (N + 1, nx).
+    states: np.ndarray
+    cost_hip: float = float('nan')
+    cost_knee: float = float('nan')
+    cost_excitation: float = float('nan')
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def cost_total(self):
+        """Sum of the three eq. 8 terms."""
+        return self.cost_hip + self.cost_knee + self.cost_excitation
+
+
+def delay_steps(delay_s, step_s):
+    """Steps by which each muscle's excitation acts late: ceil(delay / step), per muscle."""
+    delay = np.asarray(delay_s, dtype=float).reshape(-1)
+    if delay.size == 1:
+        delay = np.full(NU, float(delay[0]))
+    if delay.shape != (NU,) or np.any(delay < 0) or not np.all(np.isfinite(delay)):
+        raise ControllerConfigError(f'delay_s must be 4 finite values >= 0 s, got {delay_s}')
+    return np.ceil(delay / step_s - 1e-9).astype(int)
+
+
+def joint_angles(x, w):
+    """Hip and knee angles of a model state: hip = thigh - trunk (fes_model.conventions)."""
+    return x[X_THIGH] - w[W_TRUNK_ANGLE], x[X_KNEE]
+
+
+class PredictionModel:
+    """The discretised prediction model: the model's ODE, its delays, one RK4 step."""
+
+    def __init__(self, ode, nx, delay_s, step_s, substeps=1, name='model'):
+        self.ode = ode
+        self.nx = int(nx)
+        self.step_s = float(step_s)
+        self.delay_steps = delay_steps(delay_s, step_s)
+        self.max_delay = max(1, int(self.delay_steps.max()))
+        self.name = name
+        x = ca.SX.sym('x', self.nx)
+        u = ca.SX.sym('u', NU)
+        w0 = ca.SX.sym('w0', NW)
+        w1 = ca.SX.sym('w1', NW)
+        h = self.step_s / substeps
+        xk = x
+        for j in range(substeps):
+            wa = w0 + (w1 - w0) * (j / substeps)
+            wm = w0 + (w1 - w0) * ((j + 0.5) / substeps)
+            wb = w0 + (w1 - w0) * ((j + 1.0) / substeps)
+            k1 = ode(xk, u, wa)
+            k2 = ode(xk + h / 2 * k1, u, wm)
+            k3 = ode(xk + h / 2 * k2, u, wm)
+            k4 = ode(xk + h * k3, u, wb)
+            xk = xk + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        self.step = ca.Function('step', [x, u, w0, w1], [xk], ['x', 'u', 'w0', 'w1'], ['xn'])
+
+    @classmethod
+    def from_leg_model(cls, leg_model, kind, step_s, substeps=1):
+        """Prediction model of a ``fes_model.dynamics.LegModel``: 'full' or 'reduced'."""
+        if kind == 'full':
+            return cls(leg_model.f_full, leg_model.NX_FULL, leg_model.delay_s, step_s,
+                       substeps, 'full')
+        if kind == 'reduced':
+            return cls(leg_model.f_mech, leg_model.NX_MECH, leg_model.delay_s, step_s,
+                       substeps, 'reduced')
+        raise ControllerConfigError(f"model must be one of {MODELS}, got '{kind}'")
+
+    def effective_excitation(self, u, past, k):
+        """Excitation acting over step k: a past command while k < d_i, else u[k - d_i]."""
+        parts = []
+        for i in range(NU):
+            d = int(self.delay_steps[i])
+            if k < d:
+                parts.append(past[i, self.max_delay - d + k])
+            else:
+                parts.append(u[i, k - d])
+        return ca.vertcat(*parts)
+
+
+class _Symbols:
+    """Symbolic parameters shared by both solvers' builders."""
+
+    def __init__(self, model, n):
+        self.x0 = ca.SX.sym('x0', model.nx)
+        self.past = ca.SX.sym('past', NU, model.max_delay)
+        self.w = ca.SX.sym('w', NW, n + 1)
+        self.ref = ca.SX.sym('ref', 2, n)
+        self.norm = ca.SX.sym('norm', 2)
+        self.lam = ca.SX.sym('lam', 2)
+        self.p = ca.vertcat(self.x0, ca.vec(self.past), ca.vec(self.w), ca.vec(self.ref),
+                            self.norm, self.lam)
+
+    @staticmethod
+    def values(data, settings):
+        """Numeric parameter vector of ``data`` (same layout as ``p``)."""
+        return np.concatenate([
+            np.asarray(data.x0, float).ravel(),
+            np.asarray(data.past_excitation, float).ravel(order='F'),
+            np.asarray(data.w, float).T.ravel(order='F'),
+            np.asarray(data.reference, float).T.ravel(order='F'),
+            np.asarray(data.angle_max_rad, float).ravel(),
+            [settings.lambda1, settings.lambda2]])
+
+
+def _residuals(sym, model, n, h, hip, knee, u):
+    """Least-squares residuals of eq. 8: cost = ||r||^2, and the three cost terms."""
+    r_hip = ca.sqrt(sym.lam[0] * h) * (sym.ref[0, :].T - hip) / sym.norm[0]
+    r_knee = ca.sqrt(h) * (sym.ref[1, :].T - knee) / sym.norm[1]
+    r_u = ca.sqrt(sym.lam[1] * h) * ca.vec(u)
+    terms = ca.vertcat(ca.sumsqr(r_hip), ca.sumsqr(r_knee), ca.sumsqr(r_u))
+    return ca.vertcat(r_hip, r_knee, r_u), terms
+
+
+def _cache_dir():
+    root = os.environ.get('FES_CONTROLLER_CACHE') or os.path.join(
+        os.path.expanduser('~'), '.cache', 'fes_controller')
+    path = pathlib.Path(root)
+    path.mkdir(parents=True, exist_ok=True)
+    return path
+
+
+def compile_function(fun, flags=('-O2',)):
+    """Compile a CasADi Function to C with gcc (cached by code hash) and load it.
+
+    Parameters
+    ----------
+    fun : casadi.Function
+        The function to compile.
+    flags : tuple of str
+        gcc optimisation flags.
+
+    Returns
+    -------
+    casadi.Function
+        The compiled function (same signature), loaded with ``casadi.external``.
+    """
+    gen = ca.CodeGenerator(fun.name() + '.c', {'with_header': False})
+    gen.add(fun)
+    code = gen.dump()
+    digest = hashlib.sha1((code + ' '.join(flags)).encode()).hexdigest()[:16]
+    folder = _cache_dir()
+    lib = folder / f'{fun.name()}_{digest}.so'
+    if not lib.exists():
+        src = folder / f'{fun.name()}_{digest}_{os.getpid()}.c'
+        src.write_text(code)
+        tmp = folder / f'{fun.name()}_{digest}_{os.getpid()}.so'
+        result = subprocess.run(['gcc', *flags, '-shared', '-fPIC', '-o', str(tmp), str(src)],
+                                capture_output=True, text=True)
+        src.unlink(missing_ok=True)
+        if result.returncode != 0:
+            raise RuntimeError(f'gcc failed to compile {fun.name()}: {result.stderr[:2000]}')
+        os.replace(tmp, lib)
+    return ca.external(fun.name(), str(lib))
+
+
+class FastSolver:
+    """Real-time iteration: Gauss-Newton step(s) on the condensed QP.
+
+    One compiled C function (CasADi code generation, gcc) rolls the model out over the horizon
+    from the current commands, forms the step Jacobians ``A_k = dx_{k+1}/dx_k``,
+    ``B_k = dx_{k+1}/de_k``, condenses them into the output sensitivities to the commands (through
+    the per-muscle delay) and returns the dense Gauss-Newton QP (``H = J'J``, ``g = J'r``). The
+    box QP (excitations in [0, 1]) is solved by a warm-started primal-dual active set method
+    (:mod:`fes_controller.boxqp`), with DAQP as the fallback.
+    """
+
+    name = 'fast'
+
+    def __init__(self, model, settings):
+        self.model = model
+        self.settings = settings
+        n = self.n = int(settings.horizon_steps)
+        nx = model.nx
+        h = settings.step_s
+        x = ca.SX.sym('x', nx)
+        e = ca.SX.sym('e', NU)
+        w0 = ca.SX.sym('w0', NW)
+        w1 = ca.SX.sym('w1', NW)
+        xn = model.step(x, e, w0, w1)
+        step_lin = ca.Function('fes_mpc_step_lin_' + model.name, [x, e, w0, w1],
+                               [xn, ca.jacobian(xn, x), ca.jacobian(xn, e)])
+        step = ca.Function('fes_mpc_step_' + model.name, [x, e, w0, w1], [xn])
+        u = ca.MX.sym('u', NU, n)
+        x0 = ca.MX.sym('x0', nx)
+        past = ca.MX.sym('past', NU, model.max_delay)
+        w = ca.MX.sym('w', NW, n + 1)
+        ref = ca.MX.sym('ref', 2, n)
+        norm = ca.MX.sym('norm', 2)
+        lam = ca.MX.sym('lam', 2)
+        xk = x0
+        xr = x0
+        xs, xrs = [xk], [xr]
+        sens = ca.MX(nx, 0)
+        hip_rows, knee_rows, hips, knees = [], [], [], []
+        for k in range(n):
+            ek = model.effective_excitation(u, past, k)
+            xk, a_k, b_k = step_lin(xk, ek, w[:, k], w[:, k + 1])
+            xr = step(xr, ek, w[:, k], w[:, k + 1])
+            xs.append(xk)
+            xrs.append(xr)
+            sens = ca.horzcat(ca.mtimes(a_k, sens), b_k)
+            pad = ca.MX(1, NU * (n - k - 1))
+            hip_rows.append(ca.horzcat(sens[X_THIGH, :], pad))
+            knee_rows.append(ca.horzcat(sens[X_KNEE, :], pad))
+            hip, knee = joint_angles(xk, w[:, k + 1])
+            hips.append(hip)
+            knees.append(knee)
+        # Commands (step m, muscle i) act as the effective input of step m + d_i.
+        select = ca.DM(NU * n, NU * n)
+        for m in range(n):
+            for i in range(NU):
+                j = m + int(model.delay_steps[i])
+                if j < n:
+                    select[j * NU + i, m * NU + i] = 1.0
+        w_hip = ca.sqrt(lam[0] * h) / norm[0]
+        w_knee = ca.sqrt(h) / norm[1]
+        jac = ca.vertcat(-w_hip * ca.mtimes(ca.vertcat(*hip_rows), select),
+                         -w_knee * ca.mtimes(ca.vertcat(*knee_rows), select))
+        r_y = ca.vertcat(w_hip * (ref[0, :].T - ca.vertcat(*hips)),
+                         w_knee * (ref[1, :].T - ca.vertcat(*knees)))
+        uv = ca.vec(u)
+        hess = ca.densify(ca.mtimes(jac.T, jac) + lam[1] * h * ca.MX.eye(NU * n))
+        grad = ca.densify(ca.mtimes(jac.T, r_y) + lam[1] * h * uv)
+        inputs = [u, x0, past, w, ref, norm, lam]
+        names = ['u', 'x0', 'past', 'w', 'ref', 'norm', 'lam']
+        qp_data = ca.Function('fes_mpc_qp_' + model.name, inputs, [hess, grad],
+                              names, ['H', 'g'])
+        roll = ca.Function('fes_mpc_roll_' + model.name, [u, x0, past, w],
+                           [ca.horzcat(*xrs)], ['u', 'x0', 'past', 'w'], ['x'])
+        if settings.compile_c:
+            qp_data = compile_function(qp_data)
+            roll = compile_function(roll)
+        self.qp_data = qp_data
+        self.roll = roll
+        self._h = h
+        nv = NU * n
+        self.qp = ca.conic('fes_mpc_qp', 'daqp',
+                           {'h': ca.Sparsity.dense(nv, nv), 'a': ca.Sparsity(0, nv)},
+                           {'error_on_fail': False})
+        self.last_qp = ''
+
+    def _terms(self, xs, uv, data):
+        """Eq. 8 residuals (hip, knee, excitation) of the prediction ``xs`` under ``uv``."""
+        s = self.settings
+        h = self._h
+        w = np.asarray(data.w, float)
+        hip = xs[1:, X_THIGH] - w[1:, W_TRUNK_ANGLE]
+        knee = xs[1:, X_KNEE]
+        ref = np.asarray(data.reference, float)
+        hip_max, knee_max = data.angle_max_rad
+        r_hip = math.sqrt(s.lambda1 * h) * (ref[:, 0] - hip) / hip_max
+        r_knee = math.sqrt(h) * (ref[:, 1] - knee) / knee_max
+        r_u = math.sqrt(s.lambda2 * h) * uv
+        return r_hip, r_knee, r_u
+
+    def qp_matrices(self, uv, data):
+        """Condensed Gauss-Newton QP (H, g) at the commands ``uv`` (flat, step-major)."""
+        s = self.settings
+        hess, grad = self.qp_data(
+            uv.reshape(self.n, NU).T, data.x0, data.past_excitation,
+            np.asarray(data.w, float).T, np.asarray(data.reference, float).T,
+            np.asarray(data.angle_max_rad, float), np.array([s.lambda1, s.lambda2]))
+        return np.asarray(hess), np.asarray(grad).ravel()
+
+    def solve(self, data, u_guess, x_guess=None):
+        """One or more Gauss-Newton steps from ``u_guess`` (N, 4); returns a SolveResult."""
+        start = time.perf_counter()
+        uv = np.clip(np.asarray(u_guess, float), 0.0, 1.0).ravel()
+        success = True
+        status = 'SOLVER_RET_SUCCESS'
+        iterations = 0
+        for _ in range(int(self.settings.fast_iterations)):
+            hess, grad = self.qp_matrices(uv, data)
+            iterations += 1
+            guess = np.where(uv <= 1e-9, LOWER, np.where(uv >= 1.0 - 1e-9, UPPER, FREE))
+            step, ok, _, _ = solve_box_qp(hess, grad, -uv, 1.0 - uv, guess)
+            self.last_qp = 'pdas'
+            if not ok:
+                sol = self.qp(h=hess, g=grad, lbx=-uv, ubx=1.0 - uv)
+                stats = self.qp.stats()
+                step = np.asarray(sol['x']).ravel()
+                self.last_qp = 'daqp'
+                if not stats.get('success', False):
+                    success = False
+                    status = str(stats.get('unified_return_status', 'QP failed'))
+                    break
+            if not np.all(np.isfinite(step)):
+                success, status = False, 'non-finite QP step'
+                break
+            uv = np.clip(uv + step, 0.0, 1.0)
+            if np.max(np.abs(step)) < 1e-10:
+                break
+        xs = self.rollout(uv, data)
+        r_hip, r_knee, r_u = self._terms(xs, uv, data)
+        if not np.all(np.isfinite(xs)):
+            success, status = False, 'non-finite prediction'
+        return SolveResult(
+            success=success, return_status=status, iterations=iterations,
+            solve_time_s=time.perf_counter() - start,
+            excitation=uv.reshape(-1, NU), states=xs, cost_hip=float(r_hip @ r_hip),
+            cost_knee=float(r_knee @ r_knee), cost_excitation=float(r_u @ r_u))
+
+    def rollout(self, uv, data):
+        """Predicted states (N + 1, nx) under the commands ``uv``."""
+        xs = self.roll(np.asarray(uv, float).reshape(self.n, NU).T, data.x0,
+                       data.past_excitation, np.asarray(data.w, float).T)
+        return np.asarray(xs).T
+
+
+class IpoptSolver:
+    """Multiple-shooting NLP of the same problem, exact Hessian, IPOPT to convergence."""
+
+    name = 'ipopt'
+
+    def __init__(self, model, settings):
+        self.model = model
+        self.settings = settings
+        n = self.n = int(settings.horizon_steps)
+        h = settings.step_s
+        sym = self.sym = _Symbols(model, n)
+        nx = model.nx
+        xv = ca.SX.sym('X', nx, n)
+        u = ca.SX.sym('U', NU, n)
+        gaps = []
+        hips, knees = [], []
+        x_prev = sym.x0
+        for k in range(n):
+            e = model.effective_excitation(u, sym.past, k)
+            gaps.append(model.step(x_prev, e, sym.w[:, k], sym.w[:, k + 1]) - xv[:, k])
+            hip, knee = joint_angles(xv[:, k], sym.w[:, k + 1])
+            hips.append(hip)
+            knees.append(knee)
+            x_prev = xv[:, k]
+        r, terms = _residuals(sym, model, n, h, ca.vertcat(*hips), ca.vertcat(*knees), u)
+        self.nz_x = nx * n
+        z = ca.vertcat(ca.vec(xv), ca.vec(u))
+        nlp = {'x': z, 'p': sym.p, 'f': ca.sumsqr(r), 'g': ca.vertcat(*gaps)}
+        self.terms = ca.Function('terms', [z, sym.p], [terms])
+        opts = {'ipopt.print_level': 0, 'print_time': False, 'ipopt.sb': 'yes',
+                'ipopt.tol': settings.ipopt_tol, 'ipopt.max_iter': settings.ipopt_max_iter,
+                'error_on_fail': False}
+        self.nlp = ca.nlpsol('fes_mpc_ipopt', 'ipopt', nlp, opts)
+        self.lbz = np.concatenate([np.full(self.nz_x, -np.inf), np.zeros(NU * n)])
+        self.ubz = np.concatenate([np.full(self.nz_x, np.inf), np.ones(NU * n)])
+
+    def solve(self, data, u_guess, x_guess=None):
+        """Solve to convergence from the guess; returns a SolveResult."""
+        start = time.perf_counter()
+        p = _Symbols.values(data, self.settings)
+        n, nx = self.n, self.model.nx
+        u0 = np.clip(np.asarray(u_guess, float), 0.0, 1.0)
+        if x_guess is None or np.shape(x_guess) != (n + 1, nx):
+            x_guess = np.tile(np.asarray(data.x0, float), (n + 1, 1))
+        z0 = np.concatenate([np.asarray(x_guess, float)[1:].ravel(), u0.ravel()])
+        sol = self.nlp(x0=z0, p=p, lbx=self.lbz, ubx=self.ubz, lbg=0, ubg=0)
+        stats = self.nlp.stats()
+        z = np.asarray(sol['x']).ravel()
+        terms = np.asarray(self.terms(z, p)).ravel()
+        xs = np.vstack([np.asarray(data.x0, float), z[:self.nz_x].reshape(n, nx)])
+        uv = np.clip(z[self.nz_x:], 0.0, 1.0).reshape(n, NU)
+        ok = bool(stats.get('success', False)) and bool(np.all(np.isfinite(z)))
+        return SolveResult(
+            success=ok, return_status=str(stats.get('return_status', '')),
+            iterations=int(stats.get('iter_count', 0)),
+            solve_time_s=time.perf_counter() - start, excitation=uv, states=xs,
+            cost_hip=float(terms[0]), cost_knee=float(terms[1]),
+            cost_excitation=float(terms[2]))
+
+
+def make_solver(model, settings):
+    """The solver named by ``settings.solver`` for ``model`` (a PredictionModel)."""
+    settings.validate()
+    if settings.solver == 'fast':
+        return FastSolver(model, settings)
+    return IpoptSolver(model, settings)
+
+
+def shift(plan):
+    """Warm start of the next sample: drop the first row, repeat the last."""
+    plan = np.asarray(plan)
+    return np.vstack([plan[1:], plan[-1:]])
