@@ -29,6 +29,7 @@ setup(
     tests_require=['pytest'],
     entry_points={
         'console_scripts': [
+            'identify = fes_model.identification.cli:main',
             'plant = fes_model.plant_node:main',
         ],
     },
