@@ -1,0 +1,87 @@
+"""Benchmarks of the stimulator bridge (called by ``make bench`` through fes_tools.bench).
+
+Path measured: an excitation vector handed to the bridge core (validation, recruitment inverse,
+rate limiting) until its StartChannelListMode frame is written to the link, with the mock
+transport (in-process RehaStim2 model, real ScienceMode2 codec, every update acknowledged
+before the next). Commands are issued on a fixed schedule; a command is *dropped* when it produced
+no frame and *late* when its frame left after the next command was due; both are counted in the
+``bridge_dropped_frames_*`` figures.
+"""
+
+import time
+
+import numpy as np
+
+from fes_stimulator_bridge import core, safety, transport
+
+
+def _calibration():
+    from fes_model.profile import RecruitmentCalibration
+    return RecruitmentCalibration('pulse_width', 60.0, 350.0, 60.0, 15.0, 80.0, 300.0, 33.0)
+
+
+def _run(rate_hz, duration_s):
+    frames = []
+
+    def on_frame(direction, command, pn, data, t_ns):
+        if direction == transport.DIRECTION_TO_DEVICE and command == 'StartChannelListMode':
+            frames.append(t_ns)
+
+    limits = safety.SafetyLimits([400.0] * 4, [70.0] * 4, [1e6] * 4, [1e6] * 4, 0.5)
+    cfg = core.BridgeConfig(limits, (_calibration(),) * 4, frequency_hz=33.0)
+    bridge = core.BridgeCore(cfg, lambda: transport.make_mock_transport(on_frame))
+    bridge.configure()
+    bridge.activate()
+    period_ns = int(1e9 / rate_hz)
+    n = int(rate_hz * duration_s)
+    latencies, bad = [], 0
+    rng = np.random.default_rng(0)
+    start = time.monotonic_ns() + period_ns
+    try:
+        for k in range(n):
+            due = start + k * period_ns
+            while True:
+                left = due - time.monotonic_ns()
+                if left <= 0:
+                    break
+                time.sleep(min(left, 200_000) / 1e9 if left > 300_000 else 0)
+            before = len(frames)
+            t_in = time.monotonic_ns()
+            delivered, reason = bridge.handle_excitation(list(rng.uniform(0.0, 1.0, 4)))
+            if delivered is None or len(frames) == before:
+                bad += 1
+                continue
+            latencies.append((frames[before] - t_in) / 1e6)
+            if frames[before] > due + period_ns:
+                bad += 1
+    finally:
+        bridge.cleanup()
+    return np.array(latencies), bad
+
+
+def run_benchmarks(quick=False) -> dict:
+    """Run the bridge benchmarks.
+
+    Parameters
+    ----------
+    quick : bool
+        Shorter runs (for CI smoke tests).
+
+    Returns
+    -------
+    dict
+        ``{figure_name: {'value': float, 'unit': str}}``.
+    """
+    lat50, bad50 = _run(50.0, 2.0 if quick else 10.0)
+    _, bad1k = _run(1000.0, 0.5 if quick else 3.0)
+    return {
+        'bridge_latency_p50_ms': {'value': float(np.percentile(lat50, 50)), 'unit': 'ms'},
+        'bridge_latency_p99_ms': {'value': float(np.percentile(lat50, 99)), 'unit': 'ms'},
+        'bridge_dropped_frames_50hz': {'value': float(bad50), 'unit': 'frames'},
+        'bridge_dropped_frames_1khz': {'value': float(bad1k), 'unit': 'frames'},
+    }
+
+
+if __name__ == '__main__':
+    for name, fig in run_benchmarks().items():
+        print(f'{name}: {fig["value"]:.4g} {fig["unit"]}')
