@@ -10,6 +10,8 @@ uint8 KNEE_FLEXOR = 2
 uint8 KNEE_EXTENSOR = 3
 uint8 NUM_MUSCLES = 4
 
+# header.stamp: the stamp of the leg state the command was computed from (so the delay of the
+# whole loop can be measured downstream); a zero command without a state carries now.
 std_msgs/Header header
 
 # Excitation per muscle, dimensionless, [0, 1]; exactly NUM_MUSCLES entries.

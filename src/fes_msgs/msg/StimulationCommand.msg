@@ -11,6 +11,9 @@ uint8 PULSE_MODE_TRIPLET = 2
 
 uint8 NUM_CHANNELS = 4
 
+# header.stamp: the stamp of the data this command derives from (the excitation's stamp, i.e.
+# the leg state the controller solved on); stop and dead-man commands carry the time they
+# were issued.
 std_msgs/Header header
 
 # 1-based stimulator channel numbers.

@@ -232,12 +232,17 @@ class StimulatorBridgeNode(Node):
             msg.data = list(data)
             self.pub_frames.publish(msg)
 
-    def _publish_delivered(self, delivered):
+    def _publish_delivered(self, delivered, source_stamp=None):
+        # The stamp is that of the data the command derives from (the excitation's stamp, which
+        # the controller sets to the leg state it solved on); stops and dead-man zeros carry now.
         if delivered is None or self.core is None:
             return
         cfg = self.core.config
         msg = StimulationCommand()
-        msg.header.stamp = self.get_clock().now().to_msg()
+        if source_stamp is not None and (source_stamp.sec or source_stamp.nanosec):
+            msg.header.stamp = source_stamp
+        else:
+            msg.header.stamp = self.get_clock().now().to_msg()
         msg.channel = [int(c) for c in cfg.channel_numbers]
         msg.muscle = [int(m) for m in cfg.channel_muscles]
         msg.pulse_width_us = [float(v) for v in delivered.pulse_width_us]
@@ -279,7 +284,7 @@ class StimulatorBridgeNode(Node):
         before = (self.core.gate.fault, self.core.gate.latched_fault)
         delivered, reason = self.core.handle_excitation(list(msg.excitation))
         self._drain_frames()
-        self._publish_delivered(delivered)
+        self._publish_delivered(delivered, msg.header.stamp)
         if reason and (self.core.gate.fault, self.core.gate.latched_fault) != before:
             self.get_logger().warning(reason)
             self._publish_status(force=True)

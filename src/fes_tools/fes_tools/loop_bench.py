@@ -1,0 +1,77 @@
+"""End-to-end loop latency across processes (``make bench``, figures ``loop_latency_*``).
+
+Starts plant, stimulator bridge (mock device), controller and the gait player (looping) as
+separate processes and measures, for every delivered stimulation command, the time from the
+leg state the controller solved on being published to the command being delivered at a
+subscriber in another process (this one, standing in for the plant): the controller stamps its
+excitation with the leg state's stamp and the bridge stamps the delivered command with the
+excitation's stamp, so ``receive time - header.stamp`` is the whole path
+plant -> controller -> bridge -> plant. The controller runs on a 50 Hz timer, so the latency
+includes up to one control period of waiting for the next tick; the figure is what a leg state
+costs until stimulation reflects it.
+"""
+
+import os
+import random
+import tempfile
+import time
+
+import numpy as np
+
+
+def measure_loop_latency(duration_s=10.0, subject='able_bodied'):
+    """Run the loop for ``duration_s`` and return latencies (s) of delivered commands."""
+    import rclpy
+    from fes_msgs.msg import StimulationCommand
+
+    from fes_tools import qos, topics
+    from fes_tools.demo import params_file
+    from fes_tools.launch import ProcessGroup, wait_for_nodes
+
+    os.environ.setdefault('ROS_DOMAIN_ID', str(random.randint(201, 230)))
+    params = str(params_file(subject))
+    latencies = []
+    rclpy.init()
+    probe = rclpy.create_node('loop_latency_probe')
+    clock = probe.get_clock()
+
+    def on_delivered(msg):
+        stamp_ns = msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
+        if stamp_ns > 0:
+            latencies.append((clock.now().nanoseconds - stamp_ns) * 1e-9)
+
+    probe.create_subscription(StimulationCommand, topics.STIMULATION_DELIVERED, on_delivered,
+                              qos.COMMAND_QOS)
+    with tempfile.TemporaryDirectory() as tmp, ProcessGroup(tmp) as group:
+        args = ['--ros-args', '--params-file', params]
+        group.start_node('plant', 'fes_model', 'plant', args + ['-p', 'input_mode:=stimulation'])
+        group.start_node('stimulator_bridge', 'fes_stimulator_bridge', 'stimulator_bridge',
+                         args + ['-p', 'transport:=mock'])
+        group.start_node('controller', 'fes_controller', 'controller', args)
+        wait_for_nodes(probe, ['plant', 'stimulator_bridge', 'controller'], 60.0, group)
+        group.start_node('gait_player', 'fes_tools', 'gait_player',
+                         ['--ros-args', '-p', 'loop:=true'])
+        # Let the loop settle (JIT, discovery), then measure.
+        end = time.monotonic() + 2.0
+        while time.monotonic() < end:
+            rclpy.spin_once(probe, timeout_sec=0.05)
+        latencies.clear()
+        end = time.monotonic() + duration_s
+        while time.monotonic() < end:
+            group.check_alive()
+            rclpy.spin_once(probe, timeout_sec=0.05)
+    probe.destroy_node()
+    rclpy.try_shutdown()
+    return np.array(latencies)
+
+
+def run_benchmarks(quick=False):
+    """Return the loop latency figures (median and p99, ms)."""
+    lat = measure_loop_latency(4.0 if quick else 12.0)
+    if lat.size == 0:
+        raise RuntimeError('no stimulation command was delivered: the loop did not close')
+    return {
+        'loop_latency_p50_ms': {'value': float(np.median(lat) * 1e3), 'unit': 'ms'},
+        'loop_latency_p99_ms': {'value': float(np.percentile(lat, 99) * 1e3), 'unit': 'ms'},
+        'loop_delivered_commands': {'value': float(lat.size), 'unit': 'commands'},
+    }
