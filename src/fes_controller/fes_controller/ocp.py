@@ -35,6 +35,8 @@ import subprocess
 import time
 
 import casadi as ca
+from fes_model.conventions import hip_angle_from_thigh
+from fes_model.dynamics import NX_FULL, NX_MECH
 import numpy as np
 
 from .boxqp import FREE, LOWER, solve_box_qp, UPPER
@@ -161,8 +163,8 @@ def delay_steps(delay_s, step_s):
 
 
 def joint_angles(x, w):
-    """Hip and knee angles of a model state: hip = thigh - trunk (fes_model.conventions)."""
-    return x[X_THIGH] - w[W_TRUNK_ANGLE], x[X_KNEE]
+    """Hip and knee angles of a model state: hip = thigh + trunk (fes_model.conventions)."""
+    return hip_angle_from_thigh(x[X_THIGH], w[W_TRUNK_ANGLE]), x[X_KNEE]
 
 
 class PredictionModel:
@@ -196,11 +198,11 @@ class PredictionModel:
     def from_leg_model(cls, leg_model, kind, step_s, substeps=1):
         """Prediction model of a ``fes_model.dynamics.LegModel``: 'full' or 'reduced'."""
         if kind == 'full':
-            return cls(leg_model.f_full, leg_model.NX_FULL, leg_model.delay_s, step_s,
-                       substeps, 'full')
+            return cls(leg_model.f_full, getattr(leg_model, 'NX_FULL', NX_FULL),
+                       leg_model.delay_s, step_s, substeps, 'full')
         if kind == 'reduced':
-            return cls(leg_model.f_mech, leg_model.NX_MECH, leg_model.delay_s, step_s,
-                       substeps, 'reduced')
+            return cls(leg_model.f_mech, getattr(leg_model, 'NX_MECH', NX_MECH),
+                       leg_model.delay_s, step_s, substeps, 'reduced')
         raise ControllerConfigError(f"model must be one of {MODELS}, got '{kind}'")
 
     def effective_excitation(self, u, past, k):
@@ -382,7 +384,7 @@ class FastSolver:
         s = self.settings
         h = self._h
         w = np.asarray(data.w, float)
-        hip = xs[1:, X_THIGH] - w[1:, W_TRUNK_ANGLE]
+        hip = hip_angle_from_thigh(xs[1:, X_THIGH], w[1:, W_TRUNK_ANGLE])
         knee = xs[1:, X_KNEE]
         ref = np.asarray(data.reference, float)
         hip_max, knee_max = data.angle_max_rad

@@ -33,8 +33,8 @@ class StandinLegModel:
         thigh, thigh_vel, knee, knee_vel = x[0], x[1], x[2], x[3]
         shank = thigh - knee
         shank_vel = thigh_vel - knee_vel
-        hip = thigh - w[0]
-        hip_vel = thigh_vel - w[1]
+        hip = thigh + w[0]
+        hip_vel = thigh_vel + w[1]
         tau_hip = (max_torque_nm[0] * a[0] - max_torque_nm[1] * a[1]
                    - 5.0 * hip - 1.0 * hip_vel)
         tau_knee = (max_torque_nm[2] * a[2] - max_torque_nm[3] * a[3]

@@ -1,0 +1,192 @@
+"""The receding-horizon controller at run time (pure core, no rclpy).
+
+:class:`MpcController` owns what one control step needs besides the optimizer: the commands
+it already sent (the prediction's delay buffer), an open-loop estimate of the muscle
+activations (the full model's activation states are not measured: the controller integrates
+the model's activation dynamics with its own delayed commands), the warm start (shifted
+previous plan) and the failure policy (a failed solve reuses the shifted plan; after
+``max_consecutive_failures`` failures in a row it commands zero and says so).
+"""
+
+from dataclasses import dataclass
+import time
+
+import numpy as np
+
+from .ocp import (make_solver, MpcSettings, NU, PredictionModel, ProblemData, shift,
+                  SolveResult)
+
+# Status codes (equal to fes_msgs/ControllerDiagnostics STATUS_*).
+STATUS_OK = 0
+STATUS_SOLVER_FAILED_REUSED = 1
+STATUS_SOLVER_FAILED_ZERO = 2
+STATUS_STALE_STATE = 3
+STATUS_NO_REFERENCE = 4
+STATUS_DEADLINE_MISSED = 5
+
+
+@dataclass
+class ControlStep:
+    """Outcome of one control step."""
+
+    excitation: np.ndarray
+    status: int
+    status_text: str
+    consecutive_failures: int
+    result: SolveResult = None
+    hip_error_rad: float = 0.0
+    knee_error_rad: float = 0.0
+
+
+class MpcController:
+    """Receding-horizon controller of eq. 8 around a ``fes_model.dynamics.LegModel``.
+
+    Parameters
+    ----------
+    leg_model : LegModel
+        The controller's model of the subject (may differ from the plant's).
+    settings : MpcSettings
+        Horizon, step, weights, model kind, solver and failure policy.
+    solver : object, optional
+        Replaces the solver built from ``settings`` (anything with
+        ``solve(data, u_guess, x_guess) -> SolveResult``; used to inject failures in tests).
+    """
+
+    def __init__(self, leg_model, settings=None, solver=None):
+        self.settings = (settings or MpcSettings()).validate()
+        self.leg_model = leg_model
+        self.prediction = PredictionModel.from_leg_model(
+            leg_model, self.settings.model, self.settings.step_s, self.settings.substeps)
+        # The activation estimate always uses the full model's activation dynamics.
+        self._full = (self.prediction if self.settings.model == 'full' else
+                      PredictionModel.from_leg_model(leg_model, 'full', self.settings.step_s,
+                                                     self.settings.substeps))
+        self.solver = solver if solver is not None else make_solver(self.prediction,
+                                                                    self.settings)
+        self.reset()
+
+    @property
+    def horizon_steps(self):
+        """Number of steps N of the horizon."""
+        return int(self.settings.horizon_steps)
+
+    def reset(self, activation=None):
+        """Forget the past: no commands sent, activations at rest (or given), cold start."""
+        n = self.horizon_steps
+        self.past = np.zeros((NU, self.prediction.max_delay))
+        self.plan = np.zeros((n, NU))
+        self.x_plan = None
+        self.activation_state = np.zeros(2 * NU)
+        if activation is not None:
+            self.activation_state[0::2] = np.clip(np.asarray(activation, float), 0.0, 1.0)
+        self.consecutive_failures = 0
+
+    def model_state(self, x_mech):
+        """Initial state of the prediction: measured mechanics (+ estimated activations)."""
+        x_mech = np.asarray(x_mech, dtype=float).reshape(-1)
+        if self.settings.model == 'full':
+            return np.concatenate([x_mech, self.activation_state])
+        return x_mech.copy()
+
+    def _advance(self, x_mech, w0, w1, command):
+        """Integrate the activation estimate over one step and push ``command`` to the past."""
+        effective = np.array([self.past[i, self.prediction.max_delay
+                                        - int(self.prediction.delay_steps[i])]
+                              if self.prediction.delay_steps[i] > 0 else command[i]
+                              for i in range(NU)])
+        x_full = np.concatenate([np.asarray(x_mech, float).reshape(-1), self.activation_state])
+        x_next = np.asarray(self._full.step(x_full, effective, w0, w1)).ravel()
+        if np.all(np.isfinite(x_next[4:])):
+            self.activation_state = x_next[4:]
+        self.past = np.roll(self.past, -1, axis=1)
+        self.past[:, -1] = command
+
+    def step(self, x_mech, w, reference, angle_max_rad, reference_now=None):
+        """Compute the excitation to command now.
+
+        Parameters
+        ----------
+        x_mech : array_like (4,)
+            Measured thigh angle, thigh velocity, knee angle, knee velocity (rad, rad/s).
+        w : array_like (N + 1, 8)
+            Gait inputs at t_0..t_N (``fes_model.gait.W_NAMES`` order).
+        reference : array_like (N, 2)
+            Desired hip and knee angles at t_1..t_N, rad.
+        angle_max_rad : tuple of float
+            Eq. 8 normalisers (hip, knee), rad.
+        reference_now : tuple of float, optional
+            Desired hip and knee angles at t_0, rad, for the reported errors (default: the
+            first reference sample).
+
+        Returns
+        -------
+        ControlStep
+            The command (4, in [0, 1]) and the status; never raises for a solver failure.
+        """
+        s = self.settings
+        w = np.asarray(w, dtype=float)
+        data = ProblemData(x0=self.model_state(x_mech), past_excitation=self.past.copy(),
+                           w=w, reference=np.asarray(reference, dtype=float),
+                           angle_max_rad=tuple(float(v) for v in angle_max_rad))
+        start = time.perf_counter()
+        result = None
+        try:
+            result = self.solver.solve(data, self.plan, self.x_plan)
+            ok = bool(result.success) and np.all(np.isfinite(result.excitation))
+            text = result.return_status
+        except Exception as exc:  # noqa: B902 - a failing solve is a status, never a crash
+            ok = False
+            text = f'solver raised {type(exc).__name__}: {exc}'
+        if result is None:
+            result = SolveResult(False, text, 0, time.perf_counter() - start,
+                                 self.plan.copy(), np.zeros((0, 0)))
+        if ok:
+            self.consecutive_failures = 0
+            plan = np.clip(result.excitation, 0.0, 1.0)
+            command = plan[0].copy()
+            status = STATUS_OK
+            self.x_plan = shift(result.states) if result.states.size else None
+        else:
+            self.consecutive_failures += 1
+            if self.consecutive_failures >= s.max_consecutive_failures:
+                plan = np.zeros_like(self.plan)
+                command = np.zeros(NU)
+                status = STATUS_SOLVER_FAILED_ZERO
+                text = (f'{self.consecutive_failures} consecutive solver failures: commanding '
+                        f'zero excitation ({text})')
+            else:
+                plan = self.plan
+                command = np.clip(plan[0], 0.0, 1.0)
+                status = STATUS_SOLVER_FAILED_REUSED
+                text = f'solver failed, reusing the shifted previous plan ({text})'
+        hip_ref0, knee_ref0 = (reference_now if reference_now is not None
+                               else np.asarray(reference, float)[0])
+        x_arr = np.asarray(x_mech, dtype=float)
+        hip_now = x_arr[0] + w[0, 0]
+        self._advance(x_arr, w[0], w[1], command)
+        self.plan = shift(plan)
+        return ControlStep(excitation=command, status=status, status_text=text,
+                           consecutive_failures=self.consecutive_failures, result=result,
+                           hip_error_rad=hip_ref0 - hip_now, knee_error_rad=knee_ref0 - x_arr[2])
+
+    def hold_zero(self, x_mech, w0, w1, status=STATUS_STALE_STATE, text='stale leg state'):
+        """Command zero without solving (stale state, no reference); keeps the past consistent.
+
+        Parameters
+        ----------
+        x_mech : array_like (4,)
+            Last known mechanical state (for the activation estimate).
+        w0, w1 : array_like (8,)
+            Gait inputs at the start and end of the step.
+        status : int
+            STATUS_* to report.
+        text : str
+            Reason, for the diagnostics.
+        """
+        command = np.zeros(NU)
+        self._advance(np.asarray(x_mech, float), np.asarray(w0, float), np.asarray(w1, float),
+                      command)
+        self.plan = shift(np.zeros_like(self.plan))
+        self.x_plan = None
+        return ControlStep(excitation=command, status=status, status_text=text,
+                           consecutive_failures=self.consecutive_failures)
