@@ -91,7 +91,8 @@ def run(argv=None):
         with warnings.catch_warnings():
             warnings.simplefilter('ignore', NotIdentifiableWarning)
             results = _identify(args, prior, recordings)
-        name = args.name or f'{prior.name}_identified'
+        name = args.name or (prior.name if prior.name.endswith('_identified')
+                             else f'{prior.name}_identified')
         profile = apply_results(prior, results, name=name)
     except (IdentificationError, ProfileError, ValueError) as err:
         print(f'identify: error: {err}', file=sys.stderr)

@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from fes_model.identification.fitting import (IdentificationError, ParameterSpec,
-                                              fit_least_squares, r_squared)
+                                              _warn, fit_least_squares, r_squared)
 from fes_model.identification.signals import check_sampling, smooth_kinematics
 
 JOINTS = ('hip', 'knee')
@@ -292,5 +292,5 @@ def identify_pendulum(recordings, prior, settings=None):
     result.extra['joint_ranges_rad'] = [rng for _, rng in trials]
     result.extra['segment_lengths'] = lengths
     for note in notes:
-        result.warnings.append(note)
+        _warn(result, note)
     return result
