@@ -392,3 +392,58 @@ def reference_integrate(model, x_full0, t_end_s, excitation_fn, w_fn, breakpoint
             results[mask] = sol.sol(t_eval[mask]).T
         x = sol.y[:, -1]
     return t_eval, results
+
+
+class StaleInputPolicy:
+    """What the plant does with an excitation that stops arriving (documented policy).
+
+    The last excitation is held for ``timeout_s`` after it arrived; after that it decays
+    exponentially to zero with the time constant ``decay_time_constant_s``. Before any input
+    the excitation is zero. NaN entries are replaced by 0 and values are clipped to [0, 1].
+
+    Parameters
+    ----------
+    timeout_s : float
+        Hold time after the last input, s (>= 0).
+    decay_time_constant_s : float
+        Time constant of the decay to zero after the hold, s (> 0).
+    """
+
+    def __init__(self, timeout_s=0.1, decay_time_constant_s=0.05):
+        """Create the policy with no input received yet."""
+        if not (math.isfinite(timeout_s) and timeout_s >= 0.0):
+            raise ValueError(f'timeout_s must be finite and >= 0, got {timeout_s}')
+        if not (math.isfinite(decay_time_constant_s) and decay_time_constant_s > 0.0):
+            raise ValueError('decay_time_constant_s must be finite and > 0, got '
+                             f'{decay_time_constant_s}')
+        self.timeout_s = float(timeout_s)
+        self.decay_time_constant_s = float(decay_time_constant_s)
+        self.clear()
+
+    def clear(self):
+        """Forget the last input (excitation zero until the next one)."""
+        self._u = np.zeros(NUM_MUSCLES)
+        self._t_s = None
+
+    def update(self, excitation, time_s):
+        """Record a new excitation at ``time_s``; returns the number of NaN values replaced."""
+        self._u, n_bad = sanitize_excitation(excitation)
+        self._t_s = float(time_s)
+        return n_bad
+
+    def age_s(self, time_s):
+        """Time since the last input, s (inf before any input)."""
+        return math.inf if self._t_s is None else max(float(time_s) - self._t_s, 0.0)
+
+    def is_stale(self, time_s):
+        """Return True when the hold time has passed (or no input ever arrived)."""
+        return self.age_s(time_s) > self.timeout_s
+
+    def value(self, time_s):
+        """Excitation to apply at ``time_s`` under the policy."""
+        age = self.age_s(time_s)
+        if age <= self.timeout_s:
+            return self._u.copy()
+        if math.isinf(age):
+            return np.zeros(NUM_MUSCLES)
+        return self._u * math.exp(-(age - self.timeout_s) / self.decay_time_constant_s)

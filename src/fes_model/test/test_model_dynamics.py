@@ -309,3 +309,16 @@ def test_plant_rejects_bad_inputs(profile):
     plant.step([math.nan, 0.0, 0.0, 0.0], np.zeros(8), 0.2)
     assert np.all(np.isfinite(plant.state))
     assert plant.activation[0] == 0.0
+
+
+def test_stale_input_policy_holds_then_decays():
+    from fes_model.plant import StaleInputPolicy
+    policy = StaleInputPolicy(timeout_s=0.1, decay_time_constant_s=0.05)
+    assert np.all(policy.value(0.0) == 0.0) and policy.is_stale(0.0)
+    assert policy.update([0.5, math.nan, 2.0, -1.0], 1.0) == 1
+    assert np.allclose(policy.value(1.05), [0.5, 0.0, 1.0, 0.0])
+    assert np.allclose(policy.value(1.1), [0.5, 0.0, 1.0, 0.0])
+    assert np.allclose(policy.value(1.15), np.array([0.5, 0.0, 1.0, 0.0]) * math.exp(-1.0))
+    assert policy.is_stale(1.15) and not policy.is_stale(1.09)
+    with pytest.raises(ValueError, match='decay_time_constant_s'):
+        StaleInputPolicy(0.1, 0.0)

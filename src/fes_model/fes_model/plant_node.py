@@ -1,0 +1,358 @@
+"""ROS 2 node ``plant``: the simulated leg driven by excitations or delivered stimulation.
+
+Subscribes
+----------
+- ``fes_tools.topics.EXCITATION`` (fes_msgs/MuscleExcitation) when ``input_mode`` is
+  ``excitation``, or ``fes_tools.topics.STIMULATION_DELIVERED`` (fes_msgs/StimulationCommand,
+  mapped through the subject's recruitment curves) when it is ``stimulation``.
+- ``fes_tools.topics.GAIT_REFERENCE`` (fes_msgs/GaitReference): ``sample[0]`` gives the trunk
+  angle and velocity, the hip acceleration, the ground reaction force and the centre of
+  pressure (the model's exogenous inputs w).
+
+Publishes (at ``publish_rate_hz``)
+----------------------------------
+- ``fes_tools.topics.LEG_STATE`` (fes_msgs/LegState) and ``fes_tools.topics.JOINT_STATES``
+  (sensor_msgs/JointState, joints ``hip`` and ``knee``: position rad, velocity rad/s, effort =
+  net joint torque N m).
+- ``/clock`` with the simulation time when ``publish_clock`` is true (sim-time mode: other
+  nodes started with ``use_sim_time:=true`` follow the plant).
+
+Service ``fes_tools.topics.PLANT_RESET_SERVICE`` (fes_msgs/srv/ResetLeg) resets to a state.
+
+Stale or missing input (the documented policy)
+----------------------------------------------
+- Excitation: held for ``input_timeout_s`` of simulation time after the last message, then
+  decays exponentially to zero with ``stale_decay_time_constant_s``; zero before the first
+  message. NaN entries are treated as 0 (no stimulation) and logged; values outside [0, 1] are
+  clipped and logged.
+- Gait inputs: the last sample is held for ``gait_timeout_s``; after that (and before the first
+  message) the hip is fixed (no hip acceleration), no ground reaction force acts and the trunk
+  keeps its last angle with zero velocity.
+- A simulation that blows up (non-finite state) is logged and the plant is reset to the
+  initial state; the node never crashes on input.
+
+Each timer tick advances the plant by exactly ``1 / publish_rate_hz`` of simulation time, so
+the node is deterministic for the same sequence of inputs per tick.
+"""
+
+import math
+
+import numpy as np
+import rclpy
+from fes_msgs.msg import GaitReference, LegState, MuscleExcitation, StimulationCommand
+from fes_msgs.srv import ResetLeg
+from fes_tools import qos, topics
+from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
+from rclpy.exceptions import ParameterException
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+
+from fes_model.conventions import JOINT_NAMES, NUM_MUSCLES
+from fes_model.gait import NW
+from fes_model.plant import Plant, StaleInputPolicy
+from fes_model.profile import ProfileError, load_profile
+from fes_model.recruitment import excitation_from_stimulation
+
+INPUT_MODES = ('excitation', 'stimulation')
+
+
+def _float_descriptor(description, lo, hi, read_only=False):
+    return ParameterDescriptor(
+        description=description, read_only=read_only,
+        floating_point_range=[FloatingPointRange(from_value=float(lo), to_value=float(hi))])
+
+
+def gait_sample_to_w(sample, trunk_velocity_rad_s=0.0):
+    """Exogenous input vector w (order of ``W_NAMES``) from a fes_msgs/GaitSample.
+
+    GaitSample carries no trunk velocity; pass it in (see :func:`gait_reference_to_w`).
+    """
+    return np.array([sample.trunk_angle_rad, trunk_velocity_rad_s,
+                     sample.hip_acceleration_x_m_s2, sample.hip_acceleration_y_m_s2,
+                     sample.grf_x_n, sample.grf_y_n, sample.cop_x_m, sample.cop_y_m],
+                    dtype=float)
+
+
+def gait_reference_to_w(msg):
+    """Exogenous inputs w from ``sample[0]`` of a fes_msgs/GaitReference.
+
+    The trunk velocity is the forward difference to ``sample[1]`` over ``preview_step_s``
+    (0 when the message has a single sample).
+    """
+    trunk_vel = 0.0
+    if len(msg.sample) >= 2 and msg.preview_step_s > 0.0:
+        trunk_vel = (msg.sample[1].trunk_angle_rad - msg.sample[0].trunk_angle_rad) \
+            / msg.preview_step_s
+    return gait_sample_to_w(msg.sample[0], trunk_vel)
+
+
+def stimulation_to_excitation(msg, profile):
+    """Excitation per muscle from a fes_msgs/StimulationCommand (recruitment curves).
+
+    Returns ``(excitation(4), problems)`` where ``problems`` lists channels that were ignored.
+    Muscles no channel drives get 0.
+    """
+    u = np.zeros(NUM_MUSCLES)
+    problems = []
+    for i in range(len(msg.muscle)):
+        muscle = int(msg.muscle[i])
+        if muscle >= NUM_MUSCLES:
+            problems.append(f'channel {msg.channel[i]} drives muscle index {muscle} '
+                            f'(valid 0-{NUM_MUSCLES - 1}); ignored')
+            continue
+        value = excitation_from_stimulation(float(msg.pulse_width_us[i]),
+                                            float(msg.current_ma[i]), float(msg.frequency_hz),
+                                            profile.muscles[muscle].recruitment)
+        u[muscle] = max(u[muscle], value)
+    return u, problems
+
+
+class PlantNode(Node):
+    """The simulated person as a ROS 2 node (see the module docstring)."""
+
+    def __init__(self):
+        """Declare parameters, load the subject profile and start the simulation timer."""
+        super().__init__('plant')
+        p = self.declare_parameter(
+            'subject_profile', 'able_bodied', ParameterDescriptor(
+                description='Subject profile name (config/subjects/<name>.yaml) or YAML path '
+                            'of the simulated person', read_only=True)).value
+        physics_rate = self.declare_parameter(
+            'physics_rate_hz', 1000.0, _float_descriptor(
+                'Physics (integration) step rate, Hz', 50.0, 100000.0, True)).value
+        publish_rate = self.declare_parameter(
+            'publish_rate_hz', 200.0, _float_descriptor(
+                'Simulation tick and publishing rate of leg state and joint states, Hz',
+                1.0, 2000.0, True)).value
+        mode = self.declare_parameter(
+            'input_mode', 'excitation', ParameterDescriptor(
+                description="Drive input: 'excitation' (MuscleExcitation, dimensionless) or "
+                            "'stimulation' (StimulationCommand, us and mA through the "
+                            'recruitment curves)', read_only=True)).value
+        timeout = self.declare_parameter(
+            'input_timeout_s', 0.1, _float_descriptor(
+                'Hold time of the last excitation before it decays, s', 0.0, 10.0)).value
+        decay = self.declare_parameter(
+            'stale_decay_time_constant_s', 0.05, _float_descriptor(
+                'Time constant of the decay of a stale excitation to zero, s',
+                0.001, 10.0)).value
+        self._gait_timeout_s = self.declare_parameter(
+            'gait_timeout_s', 0.5, _float_descriptor(
+                'Hold time of the last gait input before the fixed-hip fallback, s',
+                0.0, 60.0)).value
+        fatigue = self.declare_parameter(
+            'fatigue', False, ParameterDescriptor(
+                description='Simulate muscle fatigue (Riener-form fitness), off by default',
+                read_only=True)).value
+        self._initial = [self.declare_parameter(name, 0.0, _float_descriptor(desc, lo, hi))
+                         .value for name, desc, lo, hi in (
+                             ('initial_hip_angle_rad', 'Initial hip angle, rad', -1.5, 2.5),
+                             ('initial_hip_velocity_rad_s', 'Initial hip velocity, rad/s',
+                              -20.0, 20.0),
+                             ('initial_knee_angle_rad', 'Initial knee angle, rad', -0.3, 2.5),
+                             ('initial_knee_velocity_rad_s', 'Initial knee velocity, rad/s',
+                              -20.0, 20.0))]
+        self._publish_clock = self.declare_parameter(
+            'publish_clock', False, ParameterDescriptor(
+                description='Publish /clock with the simulation time (sim-time mode)',
+                read_only=True)).value
+        rtf = self.declare_parameter(
+            'real_time_factor', 1.0, _float_descriptor(
+                'Simulated seconds per wall second of the tick timer', 0.01, 100.0,
+                True)).value
+        if mode not in INPUT_MODES:
+            raise ValueError(f'parameter input_mode = {mode!r} is invalid; use one of: '
+                             + ', '.join(INPUT_MODES))
+        self.profile = load_profile(p)
+        self.input_mode = mode
+        self.plant = Plant(self.profile, physics_rate_hz=physics_rate, fatigue=fatigue)
+        self._period_s = 1.0 / publish_rate
+        self._policy = StaleInputPolicy(timeout, decay)
+        self._w = np.zeros(NW)
+        self._w_time_s = None
+        self._in_stance = False
+        self._stale_warned = False
+        self._gait_stale_warned = False
+        self._reset_to(*self._initial)
+
+        if mode == 'excitation':
+            self.create_subscription(MuscleExcitation, topics.EXCITATION,
+                                     lambda m: self._guarded(self._on_excitation, m),
+                                     qos.COMMAND_QOS)
+        else:
+            self.create_subscription(StimulationCommand, topics.STIMULATION_DELIVERED,
+                                     lambda m: self._guarded(self._on_stimulation, m),
+                                     qos.COMMAND_QOS)
+        self.create_subscription(GaitReference, topics.GAIT_REFERENCE,
+                                 lambda m: self._guarded(self._on_gait, m), qos.REFERENCE_QOS)
+        self._leg_pub = self.create_publisher(LegState, topics.LEG_STATE, qos.STATE_QOS)
+        self._joint_pub = self.create_publisher(JointState, topics.JOINT_STATES, qos.STATE_QOS)
+        self._clock_pub = (self.create_publisher(Clock, topics.CLOCK, qos.STATE_QOS)
+                           if self._publish_clock else None)
+        self.create_service(ResetLeg, topics.PLANT_RESET_SERVICE, self._on_reset)
+        self._timer = self.create_timer(self._period_s / rtf, self._tick)
+        self.get_logger().info(
+            f'plant: subject {self.profile.name} ({self.profile.source}), physics '
+            f'{physics_rate:g} Hz, publishing {publish_rate:g} Hz, input {mode}, fatigue '
+            f'{"on" if fatigue else "off"}')
+
+    # -- inputs ------------------------------------------------------------------------------
+    def _guarded(self, callback, msg):
+        try:
+            callback(msg)
+        except Exception as exc:  # noqa: BLE001 - bad input must never stop the plant
+            self.get_logger().error(f'input message ignored: {type(exc).__name__}: {exc}',
+                                    throttle_duration_sec=1.0)
+
+    def _on_excitation(self, msg):
+        raw = np.asarray(msg.excitation, dtype=float)
+        n_bad = self._policy.update(raw, self.plant.time_s)
+        if n_bad:
+            self.get_logger().warning(
+                f'{n_bad} NaN excitation value(s) received; treated as 0 (no stimulation)',
+                throttle_duration_sec=1.0)
+        finite = raw[np.isfinite(raw)]
+        if np.any((finite < 0.0) | (finite > 1.0)):
+            self.get_logger().warning('excitation outside [0, 1] received; clipped',
+                                      throttle_duration_sec=1.0)
+        self._stale_warned = False
+
+    def _on_stimulation(self, msg):
+        u, problems = stimulation_to_excitation(msg, self.profile)
+        for problem in problems:
+            self.get_logger().warning(problem, throttle_duration_sec=1.0)
+        self._policy.update(u, self.plant.time_s)
+        self._stale_warned = False
+
+    def _on_gait(self, msg):
+        if not msg.sample:
+            self.get_logger().warning('gait reference without samples ignored',
+                                      throttle_duration_sec=1.0)
+            return
+        w = gait_reference_to_w(msg)
+        if not np.all(np.isfinite(w)):
+            self.get_logger().warning('gait reference with NaN or inf inputs ignored',
+                                      throttle_duration_sec=1.0)
+            return
+        self._w = w
+        self._w_time_s = self.plant.time_s
+        self._in_stance = bool(msg.sample[0].in_stance)
+        self._gait_stale_warned = False
+
+    def _current_w(self):
+        t = self.plant.time_s
+        if self._w_time_s is not None and t - self._w_time_s <= self._gait_timeout_s:
+            return self._w
+        if self._w_time_s is not None and not self._gait_stale_warned:
+            self.get_logger().warning(
+                f'no gait input for {self._gait_timeout_s:g} s: hip fixed, no ground reaction '
+                'force, trunk angle held')
+            self._gait_stale_warned = True
+        fallback = np.zeros(NW)
+        fallback[0] = self._w[0]
+        return fallback
+
+    # -- simulation --------------------------------------------------------------------------
+    def _reset_to(self, hip, hip_vel, knee, knee_vel):
+        w = self._current_w()
+        x = self.plant.model.state_from_joint_angles(hip, hip_vel, knee, knee_vel, w)
+        self.plant.reset(x_mech=x, time_s=self.plant.time_s)
+        self._policy.clear()
+
+    def _on_reset(self, request, response):
+        values = (request.hip_angle_rad, request.hip_velocity_rad_s, request.knee_angle_rad,
+                  request.knee_velocity_rad_s)
+        if not all(math.isfinite(v) for v in values):
+            response.success = False
+            response.message = 'reset rejected: state contains NaN or inf; send finite values'
+            return response
+        if not (-1.5 <= values[0] <= 2.5 and -0.3 <= values[2] <= 2.5):
+            response.success = False
+            response.message = ('reset rejected: hip angle must be in [-1.5, 2.5] rad and knee '
+                                'angle in [-0.3, 2.5] rad')
+            return response
+        self._reset_to(*values)
+        response.success = True
+        response.message = (f'plant reset at t = {self.plant.time_s:.3f} s to hip '
+                            f'{values[0]:.3f} rad, knee {values[2]:.3f} rad')
+        self.get_logger().info(response.message)
+        return response
+
+    def _tick(self):
+        t = self.plant.time_s
+        if self._policy.is_stale(t) and self._policy.age_s(t) < math.inf \
+                and not self._stale_warned:
+            self.get_logger().warning(
+                f'excitation stale for more than {self._policy.timeout_s:g} s; decaying to zero')
+            self._stale_warned = True
+        w = self._current_w()
+        try:
+            self.plant.step(self._policy.value(t), w, self._period_s)
+        except FloatingPointError as exc:
+            self.get_logger().error(f'{exc}; resetting the plant to its initial state')
+            self._reset_to(*self._initial)
+        self._publish(w)
+
+    def _publish(self, w):
+        out = self.plant.outputs(w)
+        if self._clock_pub is not None:
+            clock = Clock()
+            sec = int(math.floor(out['time_s']))
+            clock.clock.sec = sec
+            clock.clock.nanosec = int(round((out['time_s'] - sec) * 1e9)) % 1000000000
+            self._clock_pub.publish(clock)
+        stamp = self.get_clock().now().to_msg()
+        msg = LegState()
+        msg.header.stamp = stamp
+        msg.header.frame_id = 'hip'
+        msg.hip_angle_rad = float(out['hip_angle_rad'])
+        msg.hip_velocity_rad_s = float(out['hip_velocity_rad_s'])
+        msg.knee_angle_rad = float(out['knee_angle_rad'])
+        msg.knee_velocity_rad_s = float(out['knee_velocity_rad_s'])
+        msg.thigh_angle_rad = float(out['thigh_angle_rad'])
+        msg.trunk_angle_rad = float(out['trunk_angle_rad'])
+        msg.activation = [float(v) for v in out['activation']]
+        msg.muscle_torque_nm = [float(v) for v in out['muscle_torque_nm']]
+        msg.fitness = [float(v) for v in out['fitness']]
+        msg.hip_active_torque_nm, msg.knee_active_torque_nm = (
+            float(v) for v in out['tau_active_nm'])
+        msg.hip_passive_torque_nm, msg.knee_passive_torque_nm = (
+            float(v) for v in out['tau_passive_nm'])
+        msg.hip_net_torque_nm, msg.knee_net_torque_nm = (float(v) for v in out['tau_net_nm'])
+        msg.grf_applied = bool(w[4] != 0.0 or w[5] != 0.0)
+        msg.grf_x_n, msg.grf_y_n = float(w[4]), float(w[5])
+        msg.grf_point_x_m, msg.grf_point_y_m = float(w[6]), float(w[7])
+        self._leg_pub.publish(msg)
+        joints = JointState()
+        joints.header.stamp = stamp
+        joints.name = list(JOINT_NAMES)
+        joints.position = [msg.hip_angle_rad, msg.knee_angle_rad]
+        joints.velocity = [msg.hip_velocity_rad_s, msg.knee_velocity_rad_s]
+        joints.effort = [msg.hip_net_torque_nm, msg.knee_net_torque_nm]
+        self._joint_pub.publish(joints)
+
+
+def main(args=None):
+    """Run the plant node until shut down; exit code 2 on a bad profile or parameter."""
+    rclpy.init(args=args)
+    node = None
+    code = 0
+    try:
+        node = PlantNode()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except (ProfileError, ValueError, ParameterException) as exc:
+        print(f'plant: {exc}', flush=True)
+        code = 2
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

@@ -1,0 +1,189 @@
+"""The plant node across processes: publishes at its rate, reacts to inputs, resets."""
+
+import os
+import random
+import signal
+import time
+
+import numpy as np
+import pytest
+import rclpy
+from fes_msgs.msg import GaitReference, GaitSample, LegState, MuscleExcitation, \
+    StimulationCommand
+from fes_msgs.srv import ResetLeg
+from fes_tools import qos, topics
+from fes_tools.testing import start_executable, wait_for_publishers, wait_for_subscribers, \
+    wait_until
+from sensor_msgs.msg import JointState
+
+from fes_model.plant_node import gait_reference_to_w, gait_sample_to_w, \
+    stimulation_to_excitation
+from fes_model.profile import load_profile
+from fes_model.recruitment import stimulation_from_excitation
+
+
+@pytest.fixture
+def domain(monkeypatch):
+    monkeypatch.setenv('ROS_DOMAIN_ID', str(random.randint(1, 100)))
+
+
+@pytest.fixture
+def probe(domain):
+    rclpy.init()
+    node = rclpy.create_node('plant_test_probe')
+    try:
+        yield node
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+
+
+def _start(*ros_args):
+    return start_executable('fes_model', 'plant', ['--ros-args', *ros_args],
+                            env={'ROS_DOMAIN_ID': os.environ['ROS_DOMAIN_ID']})
+
+
+def _stop(proc):
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(timeout=10)
+        except Exception:  # noqa: BLE001 - make sure the child goes away
+            proc.kill()
+            proc.wait()
+    return proc.returncode
+
+
+class _Collector:
+    def __init__(self, node):
+        self.states = []
+        self.joints = []
+        self.subscription = node.create_subscription(
+            LegState, topics.LEG_STATE, lambda m: self.states.append((time.monotonic(), m)),
+            qos.STATE_QOS)
+        node.create_subscription(JointState, topics.JOINT_STATES, self.joints.append,
+                                 qos.STATE_QOS)
+
+
+def _spin_for(node, seconds):
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        rclpy.spin_once(node, timeout_sec=0.01)
+
+
+def test_node_publishes_at_rate_reacts_and_resets(probe):
+    proc = _start('-p', 'publish_rate_hz:=100.0', '-p', 'subject_profile:=able_bodied')
+    try:
+        got = _Collector(probe)
+        exc_pub = probe.create_publisher(MuscleExcitation, topics.EXCITATION, qos.COMMAND_QOS)
+        sub = got.subscription
+        assert wait_for_publishers(sub, probe, timeout_s=20.0), 'plant never published'
+        assert wait_for_subscribers(exc_pub, probe, timeout_s=10.0)
+        assert wait_until(lambda: len(got.states) > 5, 10.0, probe)
+        # Rate: count messages over a wall-clock window.
+        got.states.clear()
+        _spin_for(probe, 1.5)
+        stamps = np.array([t for t, _ in got.states])
+        rate = (len(stamps) - 1) / (stamps[-1] - stamps[0])
+        assert rate == pytest.approx(100.0, rel=0.2)
+        rest = got.states[-1][1]
+        assert got.joints[-1].name == ['hip', 'knee']
+        assert all(a == 0.0 for a in rest.activation)
+        # Knee extensor on: activation rises and the knee extends.
+        msg = MuscleExcitation()
+        msg.excitation = [0.0, 0.0, 0.0, 0.8]
+        end = time.monotonic() + 1.0
+        while time.monotonic() < end:
+            exc_pub.publish(msg)
+            _spin_for(probe, 0.05)
+        active = got.states[-1][1]
+        assert active.activation[3] > 0.3
+        assert active.knee_active_torque_nm < -10.0
+        assert active.knee_angle_rad < rest.knee_angle_rad - 0.05
+        # Stale input: after the hold time the excitation decays and activation falls.
+        _spin_for(probe, 1.5)
+        assert got.states[-1][1].activation[3] < 0.5 * active.activation[3]
+        # Reset service.
+        client = probe.create_client(ResetLeg, topics.PLANT_RESET_SERVICE)
+        assert client.wait_for_service(timeout_sec=10.0)
+        request = ResetLeg.Request(hip_angle_rad=0.5, knee_angle_rad=0.9)
+        future = client.call_async(request)
+        rclpy.spin_until_future_complete(probe, future, timeout_sec=10.0)
+        assert future.result().success, future.result().message
+        got.states.clear()
+        assert wait_until(lambda: len(got.states) > 0, 5.0, probe)
+        first = got.states[0][1]
+        assert first.hip_angle_rad == pytest.approx(0.5, abs=0.05)
+        assert first.knee_angle_rad == pytest.approx(0.9, abs=0.05)
+        assert all(a == 0.0 for a in first.activation)
+        bad = client.call_async(ResetLeg.Request(hip_angle_rad=float('nan')))
+        rclpy.spin_until_future_complete(probe, bad, timeout_sec=10.0)
+        assert not bad.result().success
+        # NaN excitation never crashes the node.
+        msg.excitation = [float('nan')] * 4
+        exc_pub.publish(msg)
+        _spin_for(probe, 0.3)
+        assert proc.poll() is None
+    finally:
+        code = _stop(proc)
+    assert code == 0
+
+
+def test_node_stimulation_mode_and_gait_inputs(probe):
+    proc = _start('-p', 'input_mode:=stimulation', '-p', 'publish_rate_hz:=100.0')
+    profile = load_profile('able_bodied')
+    try:
+        got = _Collector(probe)
+        stim_pub = probe.create_publisher(StimulationCommand, topics.STIMULATION_DELIVERED,
+                                          qos.COMMAND_QOS)
+        gait_pub = probe.create_publisher(GaitReference, topics.GAIT_REFERENCE,
+                                          qos.REFERENCE_QOS)
+        assert wait_for_subscribers(stim_pub, probe, timeout_s=20.0)
+        assert wait_for_subscribers(gait_pub, probe, timeout_s=10.0)
+        pw, cur = stimulation_from_excitation([0.9, 0.0, 0.0, 0.0], profile)
+        cmd = StimulationCommand(channel=[1, 2, 3, 4], muscle=[0, 1, 2, 3],
+                                 pulse_width_us=list(pw), current_ma=list(cur),
+                                 frequency_hz=33.0)
+        ref = GaitReference()
+        ref.sample = [GaitSample(trunk_angle_rad=0.2, grf_y_n=0.0)]
+        end = time.monotonic() + 1.2
+        while time.monotonic() < end:
+            stim_pub.publish(cmd)
+            gait_pub.publish(ref)
+            _spin_for(probe, 0.05)
+        state = got.states[-1][1]
+        assert state.activation[0] > 0.3
+        assert state.activation[1] == 0.0
+        assert state.trunk_angle_rad == pytest.approx(0.2)
+        assert state.hip_angle_rad == pytest.approx(state.thigh_angle_rad + 0.2)
+        assert state.hip_active_torque_nm > 10.0
+    finally:
+        code = _stop(proc)
+    assert code == 0
+
+
+def test_bad_parameters_exit_non_zero(domain):
+    proc = _start('-p', 'input_mode:=telepathy')
+    out, _ = proc.communicate(timeout=30)
+    assert proc.returncode == 2
+    assert 'input_mode' in out and 'excitation, stimulation' in out
+
+
+def test_message_mapping_helpers():
+    profile = load_profile('able_bodied')
+    sample = GaitSample(trunk_angle_rad=0.1, hip_acceleration_x_m_s2=0.3,
+                        hip_acceleration_y_m_s2=0.4, grf_x_n=5.0, grf_y_n=600.0, cop_x_m=0.1,
+                        cop_y_m=-0.9)
+    assert np.allclose(gait_sample_to_w(sample), [0.1, 0.0, 0.3, 0.4, 5.0, 600.0, 0.1, -0.9])
+    ref = GaitReference(preview_step_s=0.02, sample=[sample, GaitSample(trunk_angle_rad=0.104)])
+    assert gait_reference_to_w(ref)[1] == pytest.approx(0.2)
+    pw, cur = stimulation_from_excitation([0.1, 0.2, 0.3, 0.4], profile)
+    # Channels wired to muscles in a different order.
+    cmd = StimulationCommand(channel=[1, 2, 3, 4], muscle=[3, 2, 1, 0],
+                             pulse_width_us=list(pw[::-1]), current_ma=list(cur[::-1]),
+                             frequency_hz=33.0)
+    u, problems = stimulation_to_excitation(cmd, profile)
+    assert np.allclose(u, [0.1, 0.2, 0.3, 0.4]) and not problems
+    cmd.muscle = [9, 2, 1, 0]
+    u, problems = stimulation_to_excitation(cmd, profile)
+    assert u[3] == 0.0 and 'muscle index 9' in problems[0]
