@@ -4,7 +4,20 @@
 
 plant:
   ros__parameters:
-    subject_profile: paraplegic_t10
+    subject_profile: paraplegic_t10     # the simulated ('true') person, config/subjects/
+    physics_rate_hz: 1000.0            # integration step rate, Hz
+    publish_rate_hz: 200.0             # tick and LegState/JointState rate, Hz
+    input_mode: excitation             # 'excitation' (MuscleExcitation) or 'stimulation'
+    input_timeout_s: 0.1               # hold a silent excitation this long, s ...
+    stale_decay_time_constant_s: 0.05  # ... then decay it to zero with this time constant, s
+    gait_timeout_s: 0.5                # then: fixed hip, no GRF, trunk angle held
+    fatigue: false                     # Riener-form fatigue (fitness), off by default
+    initial_hip_angle_rad: 0.0
+    initial_hip_velocity_rad_s: 0.0
+    initial_knee_angle_rad: 0.0
+    initial_knee_velocity_rad_s: 0.0
+    publish_clock: false               # publish /clock (sim-time mode)
+    real_time_factor: 1.0              # simulated s per wall s of the tick timer
 
 controller:
   ros__parameters:
