@@ -35,13 +35,13 @@ ISOMETRIC_ANGLES_RAD = (0.2, 0.5, 0.8, 1.1, 1.4)
 
 
 def true_profile(prior=None):
-    """The simulated subject: the prior profile with :data:`TRUE_OVERRIDES`."""
+    """Return the simulated subject: the prior profile with :data:`TRUE_OVERRIDES`."""
     prior = prior or load_profile(PRIOR_PROFILE)
     return profile_with_overrides(prior, TRUE_OVERRIDES, name='simulated_subject')
 
 
 def example_recordings(profile=None, seed=0):
-    """The three simulated tests of the example: ``{bag name: Recording}``."""
+    """Simulate the three tests of the example: ``{bag name: Recording}``."""
     from fes_model.identification.simulate import (simulate_isometric, simulate_pendulum,
                                                    simulate_stimulation_test)
     profile = profile or true_profile()
