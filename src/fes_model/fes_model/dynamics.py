@@ -17,6 +17,7 @@ SX (the symbolic path), so the controller and the plant use the same model.
 
 import math
 import os
+import tempfile
 
 import casadi as ca
 import numpy as np
@@ -31,8 +32,17 @@ NX_FULL = 4 + 2 * NUM_MUSCLES
 NZ_PLANT = NX_FULL + NUM_MUSCLES
 
 INTEGRATORS = ('rk4', 'rk2')
-JIT_OPTIONS = {'jit': True, 'compiler': 'shell',
+JIT_OPTIONS = {'jit': True, 'compiler': 'shell', 'jit_name': 'fes_plant',
                'jit_options': {'flags': ['-O3', '-ffast-math'], 'verbose': False}}
+
+
+def jit_options():
+    """Return the JIT options, with the temporary C and object files in a private temp dir."""
+    directory = os.path.join(tempfile.gettempdir(), f'fes_model_jit_{os.getuid()}')
+    os.makedirs(directory, exist_ok=True)
+    opts = dict(JIT_OPTIONS)
+    opts['jit_options'] = dict(JIT_OPTIONS['jit_options'], directory=directory)
+    return opts
 
 
 class _NumpyOps:
@@ -375,7 +385,7 @@ class LegModel:
         if jit:
             try:
                 func = ca.Function(f'plant_chunk_{n_steps}', [z0, u_seq, w_seq], [expr],
-                                   ['z0', 'U', 'W'], ['Z'], JIT_OPTIONS)
+                                   ['z0', 'U', 'W'], ['Z'], jit_options())
             except RuntimeError:
                 func = None
         if func is None:
