@@ -27,7 +27,7 @@ SUBJECTS = ('able_bodied', 'paraplegic_t10')
 
 
 def repo_root() -> Path:
-    """The repository root (where ``config/`` lives), found by walking up from here."""
+    """Return the repository root (where ``config/`` lives), walking up from here."""
     for parent in Path(__file__).resolve().parents:
         if (parent / 'config' / 'params').is_dir():
             return parent
@@ -35,7 +35,7 @@ def repo_root() -> Path:
 
 
 def params_file(subject) -> Path:
-    """The per-subject ROS parameter file, ``config/params/<subject>.yaml``."""
+    """Return the per-subject ROS parameter file, ``config/params/<subject>.yaml``."""
     path = repo_root() / 'config' / 'params' / f'{subject}.yaml'
     if not path.is_file():
         raise FileNotFoundError(f'parameter file {path} not found; subjects available: '
@@ -67,70 +67,115 @@ def _reset_plant(probe, trajectory, timeout_s=10.0):
     probe.destroy_client(client)
 
 
-def run_subject(subject, run_dir, gait_bag, transport='mock', serial_port='', probe=None,
-                preview_horizon_s=0.6):
+class ClosedLoopRun:
+    """One closed-loop run of one subject, every node its own process.
+
+    ``start()`` starts recorder, (emulator,) plant, bridge and controller and puts the plant on
+    the first gait sample; ``play()`` plays the gait once; ``stop()`` stops everything in
+    reverse order (controller first, then the bridge, which sends its stop, then the plant, the
+    recorder last, so the recording holds the stop).
+    """
+
+    def __init__(self, subject, run_dir, gait_bag, probe, transport='mock', serial_port='',
+                 preview_horizon_s=0.6):
+        from fes_tools.gait_data import load_reference_gait
+
+        self.subject = subject
+        self.run_dir = Path(run_dir)
+        self.bag_dir = self.run_dir / 'bag'
+        self.params = str(params_file(subject))
+        self.gait_bag = Path(gait_bag)
+        self.trajectory = load_reference_gait(gait_bag)
+        self.probe = probe
+        self.transport = transport
+        self.serial_port = serial_port
+        self.preview_horizon_s = preview_horizon_s
+        self.group = ProcessGroup(self.run_dir / 'logs')
+        self.codes = {}
+
+    def start(self):
+        """Start the nodes and wait until they are up; reset the plant to the gait's start."""
+        group = self.group
+        bridge_transport = 'mock' if self.transport == 'mock' else 'serial'
+        bridge_args = ['--ros-args', '--params-file', self.params,
+                       '-p', f'transport:={bridge_transport}']
+        group.start_node('recorder', 'fes_tools', 'recorder', ['--output', str(self.bag_dir)])
+        if self.transport == 'serial_emulator':
+            link = self.run_dir / 'sciencemode2_pty'
+            group.start_node('emulator', 'fes_stimulator_bridge', 'sciencemode2_emulator',
+                             ['--link', str(link)])
+            _wait_for_path(link, group)
+            bridge_args += ['-p', f'serial_port:={link}']
+        elif self.transport == 'serial':
+            bridge_args += ['-p', f'serial_port:={self.serial_port}']
+        group.start_node('plant', 'fes_model', 'plant',
+                         ['--ros-args', '--params-file', self.params,
+                          '-p', 'input_mode:=stimulation'])
+        group.start_node('stimulator_bridge', 'fes_stimulator_bridge', 'stimulator_bridge',
+                         bridge_args)
+        group.start_node('controller', 'fes_controller', 'controller',
+                         ['--ros-args', '--params-file', self.params])
+        wait_for_nodes(self.probe, ['plant', 'stimulator_bridge', 'controller', 'recorder'],
+                       60.0, group)
+        _reset_plant(self.probe, self.trajectory)
+
+    def play(self, on_tick=None):
+        """Play the gait once (``gait_player``) and wait for its end.
+
+        ``on_tick(elapsed_s)`` is called about every 0.1 s while it plays (progress, or a test
+        injecting a failure).
+        """
+        group = self.group
+        player = group.start_node('gait_player', 'fes_tools', 'gait_player', [
+            '--ros-args', '-p', f'bag:={self.gait_bag}', '-p', 'exit_at_end:=true',
+            '-p', f'preview_horizon_s:={self.preview_horizon_s}'])
+        start = time.monotonic()
+        while player.alive():
+            group.check_alive()
+            if on_tick is not None:
+                on_tick(time.monotonic() - start)
+            time.sleep(0.1)
+        if player.popen.returncode != 0:
+            raise LaunchError(f'gait_player exited with {player.popen.returncode}: '
+                              f'{player.log_tail()}')
+        player.stop_signal = 'exited'
+        time.sleep(0.3)
+
+    def stop(self):
+        """Stop every process in reverse start order; return ``{name: exit code}``."""
+        self.codes = self.group.stop_all()
+        return self.codes
+
+
+def run_subject(subject, run_dir, gait_bag, probe, transport='mock', serial_port=''):
     """Run the closed loop for one subject; return the path of the recorded bag.
 
     Raises
     ------
     LaunchError
-        When a node does not start, dies during the run or the loop does not close.
+        When a node does not start, dies during the run or the recording is missing.
     """
-    from fes_tools.gait_data import load_reference_gait
+    run = ClosedLoopRun(subject, run_dir, gait_bag, probe, transport, serial_port)
+    duration = run.trajectory.duration_s
 
-    run_dir = Path(run_dir)
-    bag_dir = run_dir / 'bag'
-    params = str(params_file(subject))
-    trajectory = load_reference_gait(gait_bag)
-    group = ProcessGroup(run_dir / 'logs')
-    emulator_link = run_dir / 'sciencemode2_pty'
-    bridge_transport = 'mock' if transport == 'mock' else 'serial'
-    bridge_args = ['--ros-args', '--params-file', params, '-p', f'transport:={bridge_transport}']
+    def progress(elapsed):
+        print(f'\r[demo] {subject}: {min(elapsed, duration):5.1f} s / {duration:.1f} s',
+              end='', flush=True)
+
     try:
-        recorder = group.start_node('recorder', 'fes_tools', 'recorder',
-                                    ['--output', str(bag_dir)])
-        if transport == 'serial_emulator':
-            group.start_node('emulator', 'fes_stimulator_bridge', 'sciencemode2_emulator',
-                             ['--link', str(emulator_link)])
-            _wait_for_path(emulator_link, group)
-            bridge_args += ['-p', f'serial_port:={emulator_link}']
-        elif transport == 'serial':
-            bridge_args += ['-p', f'serial_port:={serial_port}']
-        group.start_node('plant', 'fes_model', 'plant',
-                         ['--ros-args', '--params-file', params, '-p', 'input_mode:=stimulation'])
-        group.start_node('stimulator_bridge', 'fes_stimulator_bridge', 'stimulator_bridge',
-                         bridge_args)
-        group.start_node('controller', 'fes_controller', 'controller',
-                         ['--ros-args', '--params-file', params])
-        wait_for_nodes(probe, ['plant', 'stimulator_bridge', 'controller'], 60.0, group)
-        _reset_plant(probe, trajectory)
-        _progress(f'{subject}: nodes up, playing {gait_bag or "the reference gait"} '
-                  f'({trajectory.duration_s:.2f} s)')
-        player = group.start_node('player', 'fes_tools', 'gait_player', [
-            '--ros-args', '-p', f'bag:={gait_bag}', '-p', 'exit_at_end:=true',
-            '-p', f'preview_horizon_s:={preview_horizon_s}'])
-        start = time.monotonic()
-        while player.alive():
-            group.check_alive()
-            elapsed = time.monotonic() - start
-            print(f'\r[demo] {subject}: {elapsed:5.1f} s / {trajectory.duration_s:.1f} s',
-                  end='', flush=True)
-            time.sleep(0.25)
+        run.start()
+        _progress(f'{subject}: nodes up ({transport}), playing {gait_bag} ({duration:.2f} s)')
+        run.play(progress)
         print(flush=True)
-        if player.popen.returncode != 0:
-            raise LaunchError(f'player exited with {player.popen.returncode}: '
-                              f'{player.log_tail()}')
-        player.stop_signal = 'exited'
-        time.sleep(0.3)
     finally:
-        codes = group.stop_all()
-    bad = {k: v for k, v in codes.items() if v not in (0, None) and k != 'player'}
+        codes = run.stop()
+    bad = {k: v for k, v in codes.items() if v not in (0, None) and k != 'gait_player'}
     if bad:
-        _progress(f'{subject}: warning: exit codes {bad} (logs in {group.log_dir})')
-    if not (bag_dir / 'metadata.yaml').is_file():
-        raise LaunchError(f'the recorder wrote no finished bag at {bag_dir}; see '
-                          f'{recorder.log_path}')
-    return bag_dir
+        _progress(f'{subject}: warning: exit codes {bad} (logs in {run.group.log_dir})')
+    if not (run.bag_dir / 'metadata.yaml').is_file():
+        raise LaunchError(f'the recorder wrote no finished bag at {run.bag_dir}; see '
+                          f'{run.group.log_dir / "recorder.log"}')
+    return run.bag_dir
 
 
 def _wait_for_path(path, group, timeout_s=10.0):
@@ -175,8 +220,8 @@ def main(argv=None) -> int:
     summaries = {}
     try:
         for subject in args.subjects:
-            bag = run_subject(subject, run_root / subject, gait_bag, args.transport,
-                              args.serial_port, probe)
+            bag = run_subject(subject, run_root / subject, gait_bag, probe, args.transport,
+                              args.serial_port)
             _progress(f'{subject}: recorded {bag}; making the report')
             summaries[subject] = make_report(bag, run_root / subject, subject)
     except (LaunchError, FileNotFoundError) as err:
