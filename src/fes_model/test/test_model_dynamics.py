@@ -322,3 +322,38 @@ def test_stale_input_policy_holds_then_decays():
     assert policy.is_stale(1.15) and not policy.is_stale(1.09)
     with pytest.raises(ValueError, match='decay_time_constant_s'):
         StaleInputPolicy(0.1, 0.0)
+
+
+def _trajectory(duration_s=1.0, step_s=0.01):
+    from fes_model.gait import GaitTrajectory
+    t = np.arange(0.0, duration_s + 1e-9, step_s)
+    zero = np.zeros_like(t)
+    trunk = 0.05 * np.sin(2 * np.pi * t)
+    return GaitTrajectory(
+        time_s=t, hip_angle_rad=0.3 * np.sin(2 * np.pi * t), hip_velocity_rad_s=zero,
+        knee_angle_rad=0.4 + 0.2 * np.sin(2 * np.pi * t), knee_velocity_rad_s=zero,
+        trunk_angle_rad=trunk, trunk_velocity_rad_s=0.1 * np.pi * np.cos(2 * np.pi * t),
+        hip_acceleration_x_m_s2=zero, hip_acceleration_y_m_s2=0.5 * np.cos(2 * np.pi * t),
+        grf_x_n=zero, grf_y_n=zero, cop_x_m=zero, cop_y_m=zero,
+        in_stance=np.zeros_like(t, dtype=bool), events=np.zeros_like(t, dtype=np.uint8))
+
+
+def test_simulate_array_and_callable_agree(profile):
+    traj = _trajectory()
+    plant = Plant(profile)
+    exc = np.zeros((len(traj.time_s), 4))
+    exc[20:, 3] = 0.6  # knee extensor from t = 0.2 s, held at the trajectory samples
+    by_array = plant.simulate(exc, traj)
+    n = len(by_array['time_s'])
+    assert n == 1001 and by_array['z'].shape == (n, 16)
+    assert by_array['hip_angle_rad'][0] == pytest.approx(traj.hip_angle_rad[0])
+    assert by_array['knee_angle_rad'][0] == pytest.approx(traj.knee_angle_rad[0])
+
+    def controller(t, plant_):
+        return np.array([0, 0, 0, 0.6]) if t >= 0.2 - 1e-9 else np.zeros(4)
+
+    by_callable = plant.simulate(controller, traj, control_step_s=0.01)
+    assert np.allclose(by_callable['z'], by_array['z'], atol=1e-12)
+    # The knee extensor actually acted (the test is not trivially true).
+    rest = plant.simulate(np.zeros_like(exc), traj)
+    assert by_array['knee_angle_rad'][-1] < rest['knee_angle_rad'][-1] - 0.05
