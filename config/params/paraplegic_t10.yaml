@@ -22,6 +22,16 @@ plant:
 controller:
   ros__parameters:
     subject_profile: paraplegic_t10
+    solver: fast                 # 'fast' (real-time iteration) | 'ipopt' (to convergence)
+    model: full                  # 'full' (activation states) | 'reduced' (4 states)
+    horizon_steps: 25            # 25 x 20 ms = 0.5 s
+    step_s: 0.02                 # s, the stimulation update period
+    substeps: 4                  # RK4 substeps per step (5 ms: the model is stiff at 20 ms)
+    lambda1: 0.5                 # eq. 8 weights as in the paper
+    lambda2: 0.5
+    control_rate_hz: 50.0        # Hz
+    max_consecutive_failures: 5
+    state_timeout_s: 0.1         # s
 
 stimulator_bridge:
   ros__parameters:

@@ -68,7 +68,7 @@ class MpcSettings:
     model: str = 'full'
     solver: str = 'fast'
     # RK4 substeps per control step in the prediction.
-    substeps: int = 1
+    substeps: int = 4
     # SQP iterations per sample of the fast path (1 = real-time iteration).
     fast_iterations: int = 1
     ipopt_tol: float = 1e-8

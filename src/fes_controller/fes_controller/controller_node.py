@@ -1,0 +1,271 @@
+"""ROS 2 node ``controller``: the receding-horizon controller of eq. 8 at the control rate.
+
+Subscribes to the leg state and the gait reference (with its preview window), publishes
+MuscleExcitation at ``control_rate_hz`` (COMMAND_QOS) and ControllerDiagnostics. The solve
+runs in a worker thread, so the executor keeps receiving messages while it runs; the timer
+only hands the newest inputs to the worker. A leg state older than ``state_timeout_s`` stops
+commanding (zero excitation, STATUS_STALE_STATE). The excitation is stamped with the stamp of
+the leg state it was computed from (end-to-end latency can be measured downstream).
+"""
+
+import threading
+import time
+
+from fes_model.dynamics import LegModel
+from fes_model.profile import load_profile, ProfileError
+from fes_msgs.msg import ControllerDiagnostics, GaitReference, LegState, MuscleExcitation
+from fes_tools import qos, topics
+import numpy as np
+import rclpy
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
+from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.node import Node
+from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
+                                SetParametersResult)
+
+from .controller import (MpcController, STATUS_NO_REFERENCE, STATUS_OK, STATUS_STALE_STATE)
+from .ocp import ControllerConfigError, MpcSettings
+
+
+def _float_range(lo, hi):
+    return [FloatingPointRange(from_value=float(lo), to_value=float(hi), step=0.0)]
+
+
+def _int_range(lo, hi):
+    return [IntegerRange(from_value=int(lo), to_value=int(hi), step=1)]
+
+
+def reference_window(msg, horizon_steps, step_s):
+    """Resample a GaitReference preview onto the horizon grid t_0..t_N.
+
+    Returns
+    -------
+    tuple
+        ``w`` (N + 1, 8) gait inputs, ``ref`` (N + 1, 2) desired hip and knee angles, rad.
+        Beyond the end of the preview the last sample is held.
+    """
+    samples = msg.sample
+    t = np.array([s.time_from_stamp_s for s in samples], dtype=float)
+    grid = step_s * np.arange(horizon_steps + 1)
+    trunk = np.array([s.trunk_angle_rad for s in samples])
+    trunk_vel = np.gradient(trunk, t) if len(t) > 1 else np.zeros_like(trunk)
+    cols = [trunk, trunk_vel,
+            [s.hip_acceleration_x_m_s2 for s in samples],
+            [s.hip_acceleration_y_m_s2 for s in samples],
+            [s.grf_x_n for s in samples], [s.grf_y_n for s in samples],
+            [s.cop_x_m for s in samples], [s.cop_y_m for s in samples]]
+    w = np.column_stack([np.interp(grid, t, np.asarray(c, float)) for c in cols])
+    ref = np.column_stack([np.interp(grid, t, [s.hip_angle_rad for s in samples]),
+                           np.interp(grid, t, [s.knee_angle_rad for s in samples])])
+    return w, ref
+
+
+class ControllerNode(Node):
+    """The controller node (thin layer over :class:`fes_controller.controller.MpcController`)."""
+
+    def __init__(self, **kwargs):
+        super().__init__('controller', **kwargs)
+        d = self.declare_parameter
+        d('subject_profile', 'able_bodied', ParameterDescriptor(
+            description="Subject profile of the controller's model (name or YAML path)",
+            read_only=True))
+        d('solver', 'fast', ParameterDescriptor(
+            description="Solver: 'fast' (real-time iteration, condensed Gauss-Newton QP) or "
+                        "'ipopt' (to convergence)", read_only=True))
+        d('model', 'full', ParameterDescriptor(
+            description="Prediction model: 'full' (12 states with activation dynamics) or "
+                        "'reduced' (4 states, activations as control)", read_only=True))
+        d('horizon_steps', 25, ParameterDescriptor(
+            description='Horizon length, steps', integer_range=_int_range(2, 200),
+            read_only=True))
+        d('step_s', 0.02, ParameterDescriptor(
+            description='Prediction step, s', floating_point_range=_float_range(0.005, 0.1),
+            read_only=True))
+        d('substeps', 4, ParameterDescriptor(
+            description='RK4 substeps per prediction step', integer_range=_int_range(1, 20),
+            read_only=True))
+        d('lambda1', 0.5, ParameterDescriptor(
+            description='Eq. 8 weight of the normalised hip tracking error (dimensionless)',
+            floating_point_range=_float_range(0.0, 1000.0)))
+        d('lambda2', 0.5, ParameterDescriptor(
+            description='Eq. 8 weight of the squared excitations (dimensionless)',
+            floating_point_range=_float_range(0.0, 1000.0)))
+        d('control_rate_hz', 50.0, ParameterDescriptor(
+            description='Rate of the excitation commands, Hz',
+            floating_point_range=_float_range(1.0, 500.0), read_only=True))
+        d('max_consecutive_failures', 5, ParameterDescriptor(
+            description='Consecutive solver failures after which zero excitation is commanded',
+            integer_range=_int_range(1, 1000), read_only=True))
+        d('state_timeout_s', 0.1, ParameterDescriptor(
+            description='Leg state older than this stops commanding (zero excitation), s',
+            floating_point_range=_float_range(0.001, 10.0), read_only=True))
+        p = self.get_parameter
+        profile_name = p('subject_profile').value
+        settings = MpcSettings(
+            horizon_steps=p('horizon_steps').value, step_s=p('step_s').value,
+            lambda1=p('lambda1').value, lambda2=p('lambda2').value, model=p('model').value,
+            solver=p('solver').value, substeps=p('substeps').value,
+            max_consecutive_failures=p('max_consecutive_failures').value)
+        try:
+            settings.validate()
+            self.core = MpcController(LegModel(load_profile(profile_name)), settings)
+        except (ControllerConfigError, ProfileError, FileNotFoundError) as exc:
+            raise SystemExit(f'controller: {exc}') from exc
+        self.settings = settings
+        self.state_timeout_s = float(p('state_timeout_s').value)
+        self._lock = threading.Lock()
+        self._leg = None
+        self._leg_time = None
+        self._ref = None
+        self._last_w = np.zeros((2, 8))
+        self._busy = threading.Event()
+        self.ticks = 0
+        self.pub_exc = self.create_publisher(MuscleExcitation, topics.EXCITATION,
+                                             qos.COMMAND_QOS)
+        self.pub_diag = self.create_publisher(ControllerDiagnostics,
+                                              topics.CONTROLLER_DIAGNOSTICS, qos.STATE_QOS)
+        inputs = MutuallyExclusiveCallbackGroup()
+        self.create_subscription(LegState, topics.LEG_STATE, self._on_leg, qos.STATE_QOS,
+                                 callback_group=inputs)
+        self.create_subscription(GaitReference, topics.GAIT_REFERENCE, self._on_ref,
+                                 qos.REFERENCE_QOS, callback_group=inputs)
+        self.add_on_set_parameters_callback(self._on_params)
+        self.period_s = 1.0 / float(p('control_rate_hz').value)
+        self._timer = self.create_timer(self.period_s, self._on_tick,
+                                        callback_group=MutuallyExclusiveCallbackGroup())
+        self._stop = threading.Event()
+        self._wake = threading.Event()
+        self._worker = threading.Thread(target=self._work, daemon=True)
+        self._worker.start()
+        self.get_logger().info(
+            f"controller up: profile '{profile_name}', solver {settings.solver}, model "
+            f'{settings.model}, horizon {settings.horizon_steps} x {settings.step_s} s')
+
+    def _on_params(self, params):
+        for param in params:
+            if param.name in ('lambda1', 'lambda2'):
+                setattr(self.core.settings, param.name, float(param.value))
+        return SetParametersResult(successful=True)
+
+    def _on_leg(self, msg):
+        with self._lock:
+            self._leg = msg
+            self._leg_time = time.monotonic()
+
+    def _on_ref(self, msg):
+        with self._lock:
+            self._ref = msg
+
+    def _on_tick(self):
+        self.ticks += 1
+        if not self._busy.is_set():
+            self._wake.set()
+
+    def _work(self):
+        while not self._stop.is_set():
+            if not self._wake.wait(0.1):
+                continue
+            self._wake.clear()
+            self._busy.set()
+            try:
+                self._control_step()
+            except Exception as exc:  # noqa: B902 - keep commanding zero, never die silently
+                self.get_logger().error(f'control step failed: {exc}')
+                self._publish(np.zeros(4), None, STATUS_STALE_STATE, f'internal error: {exc}')
+            finally:
+                self._busy.clear()
+
+    def _control_step(self):
+        with self._lock:
+            leg, leg_time, ref = self._leg, self._leg_time, self._ref
+        now = time.monotonic()
+        if leg is None or now - leg_time > self.state_timeout_s:
+            age = 'no leg state yet' if leg is None else f'leg state {now - leg_time:.3f} s old'
+            x = np.zeros(4) if leg is None else self._x_mech(leg, 0.0)
+            step = self.core.hold_zero(x, self._last_w[0], self._last_w[1], STATUS_STALE_STATE,
+                                       f'stale state ({age} > {self.state_timeout_s} s): '
+                                       'zero excitation')
+            self._publish(step.excitation, leg, step.status, step.status_text)
+            return
+        if ref is None or len(ref.sample) == 0:
+            x = self._x_mech(leg, 0.0)
+            step = self.core.hold_zero(x, self._last_w[0], self._last_w[1], STATUS_NO_REFERENCE,
+                                       'no gait reference yet: zero excitation')
+            self._publish(step.excitation, leg, step.status, step.status_text)
+            return
+        s = self.core.settings
+        w, r = reference_window(ref, s.horizon_steps, s.step_s)
+        self._last_w = w[:2]
+        x = self._x_mech(leg, w[0, 1])
+        norms = (ref.hip_angle_max_rad or float(np.max(np.abs(r[:, 0]))) or 1.0,
+                 ref.knee_angle_max_rad or float(np.max(np.abs(r[:, 1]))) or 1.0)
+        step = self.core.step(x, w, r[1:], norms, r[0])
+        self._publish(step.excitation, leg, step.status, step.status_text, step)
+
+    @staticmethod
+    def _x_mech(leg, trunk_velocity):
+        return np.array([leg.thigh_angle_rad, leg.hip_velocity_rad_s - trunk_velocity,
+                         leg.knee_angle_rad, leg.knee_velocity_rad_s])
+
+    def _publish(self, excitation, leg, status, text, step=None):
+        msg = MuscleExcitation()
+        if leg is not None:
+            msg.header.stamp = leg.header.stamp
+        else:
+            msg.header.stamp = self.get_clock().now().to_msg()
+        msg.excitation = [float(v) for v in np.clip(excitation, 0.0, 1.0)]
+        self.pub_exc.publish(msg)
+        diag = ControllerDiagnostics()
+        diag.header.stamp = self.get_clock().now().to_msg()
+        diag.status = int(status)
+        diag.status_text = text
+        diag.solver = self.core.settings.solver
+        diag.consecutive_failures = int(self.core.consecutive_failures)
+        diag.saturated = [bool(v >= 0.99) for v in excitation]
+        if step is not None and step.result is not None:
+            res = step.result
+            diag.solver_return_status = str(res.return_status)
+            diag.iterations = int(res.iterations)
+            diag.solve_time_s = float(res.solve_time_s)
+            diag.deadline_missed = bool(res.solve_time_s > self.period_s)
+            for name in ('cost_hip', 'cost_knee', 'cost_excitation'):
+                if not np.isfinite(getattr(res, name)):
+                    break
+            else:
+                diag.cost_hip_tracking = float(res.cost_hip)
+                diag.cost_knee_tracking = float(res.cost_knee)
+                diag.cost_excitation = float(res.cost_excitation)
+                diag.cost_total = float(res.cost_total)
+            diag.hip_error_rad = float(step.hip_error_rad)
+            diag.knee_error_rad = float(step.knee_error_rad)
+            if diag.deadline_missed and status == STATUS_OK:
+                diag.status = 5
+        self.pub_diag.publish(diag)
+
+    def destroy_node(self):
+        """Stop the worker thread, then destroy the node."""
+        self._stop.set()
+        self._wake.set()
+        self._worker.join(timeout=2.0)
+        super().destroy_node()
+
+
+def main(args=None):
+    """Run the controller node until interrupted."""
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = ControllerNode()
+        executor = MultiThreadedExecutor(num_threads=2)
+        executor.add_node(node)
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == '__main__':
+    main()
