@@ -32,6 +32,7 @@ import time
 import tty
 from typing import List, Optional
 
+from fes_stimulator_bridge import sciencemode2 as sm2
 from fes_stimulator_bridge.device import FAULTS, RehaStim2Device
 
 
@@ -160,9 +161,22 @@ def main(argv: Optional[List[str]] = None) -> int:
     print(path, flush=True)
     start = time.monotonic()
     fault_pending = args.fault is not None
+    was_stimulating, watchdog_count = False, 0
     try:
         while not stop.is_set():
             elapsed = time.monotonic() - start
+            # Report every change of the device's output (the run's log shows when it stopped).
+            with emu._lock:
+                stimulating = emu.device.stimulating
+                expirations = emu.device.watchdog_expirations
+            if expirations != watchdog_count:
+                watchdog_count = expirations
+                print(f'{elapsed:.3f} s: watchdog expired (no valid packet for '
+                      f'{sm2.WATCHDOG_TIMEOUT_S:.1f} s)', file=sys.stderr, flush=True)
+            if stimulating != was_stimulating:
+                was_stimulating = stimulating
+                print(f'{elapsed:.3f} s: stimulation {"on" if stimulating else "off"}',
+                      file=sys.stderr, flush=True)
             if fault_pending and elapsed >= args.fault_after_s:
                 emu.inject(args.fault)
                 fault_pending = False
