@@ -1,0 +1,134 @@
+# Subject profile written by `identify` (fes_model.identification), 2026-12-13 08:06 UTC.
+# Identified from activation test bag(s): bags/simulated/ramps_knee_extensor
+# Prior (initial guesses, unidentified values): bags/simulated/example_output/subject.yaml
+# activation: R^2 = 0.9997, RMS residual 0.5 N m
+name: paraplegic_t10_identified
+description: Paraplegic (incomplete T10), modelled as the 75 kg / 1.75 m adult with
+  50 % of the able-bodied joint torques, faster activation (SCI quadriceps torque
+  rise ~80 ms vs ~120 ms), damping measured during FES, higher recruitment threshold.
+  Assumptions listed in comments.
+body:
+  mass_kg: 75.0
+  height_m: 1.75
+gravity_m_s2: 9.80665
+segments:
+  thigh:
+    mass_kg: 7.5
+    length_m: 0.42875
+    com_from_proximal_m: 0.18564875
+    inertia_com_kg_m2: 0.14383831079
+  shank_foot:
+    mass_kg: 4.575
+    length_m: 0.4305
+    com_from_proximal_m: 0.260883
+    inertia_com_kg_m2: 0.14673174123
+passive:
+  hip:
+    c1_nm: 3.4946200780825585
+    c2_per_rad: -4.297183463
+    c3_nm: 4.4294076093149535
+    c4_per_rad: 1.747521275
+    c5_nm: 6.899606623885652
+    c6_nm_per_rad: 0.0
+    c7_nm: 0.0
+    c8_per_rad: 0.0
+    damping_nm_s_per_rad: 1.604435399758025
+  knee:
+    c1_nm: 7.891880571683027
+    c2_per_rad: -2.016811439
+    c3_nm: 0.018854569
+    c4_per_rad: 2.836141086
+    c5_nm: -3.9306378084999993
+    c6_nm_per_rad: 0.0
+    c7_nm: 6.357751807917368
+    c8_per_rad: -8.594366927
+    damping_nm_s_per_rad: 0.9113241626502676
+muscles:
+  hip_flexor:
+    max_torque_nm: 73.0
+    torque_angle:
+      a0: 0.969
+      a1_per_rad: -0.097
+      a2_per_rad2: -0.227
+    torque_velocity:
+      b1_s_per_rad: -0.119
+      max_factor: 1.5
+    activation:
+      pole_hz: 3.0
+      delay_s: 0.04
+    recruitment:
+      modulation: pulse_width
+      threshold_us: 80.0
+      saturation_us: 450.0
+      current_ma: 80.0
+      threshold_ma: 20.0
+      saturation_ma: 100.0
+      pulse_width_us: 300.0
+      frequency_hz: 33.0
+  hip_extensor:
+    max_torque_nm: 103.5
+    torque_angle:
+      a0: 0.647
+      a1_per_rad: 0.713
+      a2_per_rad2: -0.383
+    torque_velocity:
+      b1_s_per_rad: -0.158
+      max_factor: 1.5
+    activation:
+      pole_hz: 3.0
+      delay_s: 0.04
+    recruitment:
+      modulation: pulse_width
+      threshold_us: 80.0
+      saturation_us: 450.0
+      current_ma: 80.0
+      threshold_ma: 20.0
+      saturation_ma: 100.0
+      pulse_width_us: 300.0
+      frequency_hz: 33.0
+  knee_flexor:
+    max_torque_nm: 56.0
+    torque_angle:
+      a0: 0.894
+      a1_per_rad: 0.329
+      a2_per_rad2: -0.315
+    torque_velocity:
+      b1_s_per_rad: -0.125
+      max_factor: 1.5
+    activation:
+      pole_hz: 3.0
+      delay_s: 0.04
+    recruitment:
+      modulation: pulse_width
+      threshold_us: 80.0
+      saturation_us: 450.0
+      current_ma: 80.0
+      threshold_ma: 20.0
+      saturation_ma: 100.0
+      pulse_width_us: 300.0
+      frequency_hz: 33.0
+  knee_extensor:
+    max_torque_nm: 76.29164716968323
+    torque_angle:
+      a0: 0.263254692519439
+      a1_per_rad: 1.3608378075221101
+      a2_per_rad2: -0.6283988237110169
+    torque_velocity:
+      b1_s_per_rad: -0.165
+      max_factor: 1.5
+    activation:
+      pole_hz: 2.2023042956618504
+      delay_s: 0.029835973752184348
+    recruitment:
+      modulation: pulse_width
+      threshold_us: 100.01206758604303
+      saturation_us: 379.98021233998105
+      current_ma: 80.0
+      threshold_ma: 20.0
+      saturation_ma: 100.0
+      pulse_width_us: 300.0
+      frequency_hz: 33.0
+fatigue:
+  fatigue_time_constant_s: 80.0
+  recovery_time_constant_s: 300.0
+  fitness_min: 0.05
