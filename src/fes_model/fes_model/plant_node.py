@@ -33,6 +33,12 @@ Stale or missing input (the documented policy)
 
 Each timer tick advances the plant by exactly ``1 / publish_rate_hz`` of simulation time, so
 the node is deterministic for the same sequence of inputs per tick.
+
+Lock-step mode (``lock_step: true``): the plant advances by ``lock_step_period_s`` each time a
+command (excitation or stimulation) arrives and then publishes, so a state-triggered controller
+and the plant alternate deterministically and as fast as they can; until the first command the
+timer republishes the initial state. With ``publish_clock`` the messages are stamped with the
+simulation time, which is also published on ``/clock``.
 """
 
 import math
@@ -158,6 +164,15 @@ class PlantNode(Node):
             'publish_clock', False, ParameterDescriptor(
                 description='Publish /clock with the simulation time (sim-time mode)',
                 read_only=True)).value
+        self._lock_step = self.declare_parameter(
+            'lock_step', False, ParameterDescriptor(
+                description='Lock-step mode: advance by lock_step_period_s on each received '
+                            'command instead of on a timer (deterministic, as fast as the '
+                            'controller answers)', read_only=True)).value
+        self._lock_step_period_s = self.declare_parameter(
+            'lock_step_period_s', 0.02, _float_descriptor(
+                'Simulation time advanced per command in lock-step mode, s', 0.001, 1.0,
+                True)).value
         rtf = self.declare_parameter(
             'real_time_factor', 1.0, _float_descriptor(
                 'Simulated seconds per wall second of the tick timer', 0.01, 100.0,
@@ -192,6 +207,7 @@ class PlantNode(Node):
         self._clock_pub = (self.create_publisher(Clock, topics.CLOCK, qos.STATE_QOS)
                            if self._publish_clock else None)
         self.create_service(ResetLeg, topics.PLANT_RESET_SERVICE, self._on_reset)
+        self._received_command = False
         self._timer = self.create_timer(self._period_s / rtf, self._tick)
         self.get_logger().info(
             f'plant: subject {self.profile.name} ({self.profile.source}), physics '
@@ -218,6 +234,7 @@ class PlantNode(Node):
             self.get_logger().warning('excitation outside [0, 1] received; clipped',
                                       throttle_duration_sec=1.0)
         self._stale_warned = False
+        self._after_command()
 
     def _on_stimulation(self, msg):
         u, problems = stimulation_to_excitation(msg, self.profile)
@@ -225,6 +242,12 @@ class PlantNode(Node):
             self.get_logger().warning(problem, throttle_duration_sec=1.0)
         self._policy.update(u, self.plant.time_s)
         self._stale_warned = False
+        self._after_command()
+
+    def _after_command(self):
+        self._received_command = True
+        if self._lock_step:
+            self._advance(self._lock_step_period_s)
 
     def _on_gait(self, msg):
         if not msg.sample:
@@ -281,6 +304,14 @@ class PlantNode(Node):
         return response
 
     def _tick(self):
+        if self._lock_step:
+            # Lock-step: the timer only announces the initial state until the first command.
+            if not self._received_command:
+                self._publish(self._current_w())
+            return
+        self._advance(self._period_s)
+
+    def _advance(self, duration_s):
         t = self.plant.time_s
         if self._policy.is_stale(t) and self._policy.age_s(t) < math.inf \
                 and not self._stale_warned:
@@ -289,7 +320,7 @@ class PlantNode(Node):
             self._stale_warned = True
         w = self._current_w()
         try:
-            self.plant.step(self._policy.value(t), w, self._period_s)
+            self.plant.step(self._policy.value(t), w, duration_s)
         except FloatingPointError as exc:
             self.get_logger().error(f'{exc}; resetting the plant to its initial state')
             self._reset_to(*self._initial)
@@ -303,7 +334,10 @@ class PlantNode(Node):
             clock.clock.sec = sec
             clock.clock.nanosec = int(round((out['time_s'] - sec) * 1e9)) % 1000000000
             self._clock_pub.publish(clock)
-        stamp = self.get_clock().now().to_msg()
+        if self._clock_pub is not None:
+            stamp = clock.clock
+        else:
+            stamp = self.get_clock().now().to_msg()
         msg = LegState()
         msg.header.stamp = stamp
         msg.header.frame_id = 'hip'

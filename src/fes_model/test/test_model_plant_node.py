@@ -187,3 +187,42 @@ def test_message_mapping_helpers():
     cmd.muscle = [9, 2, 1, 0]
     u, problems = stimulation_to_excitation(cmd, profile)
     assert u[3] == 0.0 and 'muscle index 9' in problems[0]
+
+
+def test_lock_step_matches_offline_plant(probe):
+    """Lock-step: one 20 ms step per command, stamped in sim time, equal to the core plant."""
+    from fes_model.plant import Plant
+    from rosgraph_msgs.msg import Clock
+    proc = _start('-p', 'lock_step:=true', '-p', 'publish_clock:=true',
+                  '-p', 'lock_step_period_s:=0.02')
+    try:
+        got = _Collector(probe)
+        clocks = []
+        probe.create_subscription(Clock, topics.CLOCK, clocks.append, qos.STATE_QOS)
+        exc_pub = probe.create_publisher(MuscleExcitation, topics.EXCITATION, qos.COMMAND_QOS)
+        assert wait_for_subscribers(exc_pub, probe, timeout_s=20.0)
+        assert wait_until(lambda: len(got.states) > 0, 10.0, probe)
+        first = got.states[-1][1]
+        assert first.header.stamp.sec == 0 and first.header.stamp.nanosec == 0
+        offline = Plant(load_profile('able_bodied'))
+        rng = np.random.default_rng(7)
+        for k in range(25):
+            u = rng.uniform(0.0, 1.0, 4)
+            got.states.clear()
+            exc_pub.publish(MuscleExcitation(excitation=list(u)))
+            stamp_ns = round((k + 1) * 0.02 * 1e9)
+
+            def arrived():
+                return any(m.header.stamp.sec * 10 ** 9 + m.header.stamp.nanosec == stamp_ns
+                           for _, m in got.states)
+            assert wait_until(arrived, 10.0, probe), f'no state for command {k}'
+            state = [m for _, m in got.states
+                     if m.header.stamp.sec * 10 ** 9 + m.header.stamp.nanosec == stamp_ns][0]
+            offline.step(u, np.zeros(8), 0.02)
+            assert state.knee_angle_rad == offline.x_mech[2]
+            assert state.hip_angle_rad == offline.x_mech[0]
+            assert list(state.activation) == list(offline.activation)
+        assert clocks, '/clock was not published'
+    finally:
+        code = _stop(proc)
+    assert code == 0
