@@ -1,0 +1,206 @@
+"""RehaStim (ScienceMode1) device model and its emulator over a pseudo-terminal.
+
+:class:`RehaStimDevice` is pure (no I/O, no threads): it parses the host's bit-packed commands,
+answers each with the one-byte acknowledgement of section 5.7 (OK, or error for a corrupted
+frame, a value out of range, an infeasible timing or a command in the wrong state) and keeps the
+last channel list update running until a stop - the real device has no watchdog, and neither has
+the model. Injectable faults: ``no_ack``, ``negative_ack``, ``garbage`` (answers random bytes),
+``silent`` (nothing processed, nothing answered).
+
+Command line (``python -m fes_stimulator_bridge.emulator_sm1``)::
+
+    python -m fes_stimulator_bridge.emulator_sm1 [--link /tmp/rehastim] [--fault FAULT
+        --fault-after-s S] [--vanish-after-s S] [--duration-s S]
+
+The first line on stdout is the pty slave path; point the bridge at it with
+``transport:=serial_sciencemode1 serial_port:=<path>``. In-process: ``Sm1Emulator`` has the
+interface of :class:`fes_stimulator_bridge.emulator.Emulator` (``start``, ``inject``,
+``clear_faults``, ``vanish``, ``stop``, ``device``).
+"""
+
+import argparse
+import random
+import signal
+import sys
+import threading
+import time
+from typing import Callable, List, Optional, Tuple
+
+from fes_stimulator_bridge import sciencemode1 as sm1
+from fes_stimulator_bridge.emulator import Emulator
+
+FAULTS = ('no_ack', 'negative_ack', 'garbage', 'silent')
+
+
+class RehaStimDevice:
+    """State machine of a RehaStim in ScienceMode (protocol of 2009).
+
+    Parameters
+    ----------
+    send : callable(bytes)
+        Called with every byte the device sends to the PC.
+    now_s : float
+        Initial time, s.
+    """
+
+    def __init__(self, send: Callable[[bytes], None], now_s: float = 0.0):
+        self._send = send
+        self._parser = sm1.FrameParser()
+        self.init: Optional[sm1.InitParams] = None
+        self.running = False
+        self.pulses: List[Tuple[int, int, int]] = []
+        self.single_pulses: List[Tuple[float, Tuple[int, int, int]]] = []
+        self.faults = {}
+        self.received: List[Tuple[float, sm1.Command]] = []
+        self.errors: List[Tuple[float, str]] = []
+        self.last_rx_s = now_s
+
+    # -- fault injection ------------------------------------------------------------------------
+    def inject(self, fault: str, value: int = 0, now_s: float = 0.0) -> None:
+        """Inject a standing fault (see the module docstring)."""
+        if fault not in FAULTS:
+            raise ValueError(f'unknown fault {fault!r}; choose one of {", ".join(FAULTS)}')
+        self.faults[fault] = value
+
+    def clear_faults(self) -> None:
+        """Remove all injected faults."""
+        self.faults.clear()
+
+    @property
+    def stimulating(self) -> bool:
+        """True when the channel list runs with a non-zero pulse on some channel."""
+        return self.running and any(pw > 0 and cur > 0 for _, pw, cur in self.pulses)
+
+    # -- protocol -------------------------------------------------------------------------------
+    def poll(self, now_s: float) -> None:
+        """Advance time: nothing happens (the RehaStim has no watchdog)."""
+
+    def _answer(self, ident: int, ok: bool) -> None:
+        if 'no_ack' in self.faults:
+            return
+        if 'garbage' in self.faults:
+            self._send(bytes((random.getrandbits(8) | 0x3E,)))   # never a valid ack
+            return
+        if 'negative_ack' in self.faults:
+            ok = False
+        self._send(sm1.ack(ident, ok))
+
+    def receive(self, data: bytes, now_s: float) -> None:
+        """Process bytes received from the PC."""
+        for command, raw, problem in self._parser.feed(data):
+            if 'silent' in self.faults:
+                continue
+            self.last_rx_s = now_s
+            if command is None:
+                self.errors.append((now_s, problem))
+                if raw and raw[0] & sm1.START_BIT:
+                    self._answer(sm1.ident_of(raw[0]), False)
+                continue
+            self.received.append((now_s, command))
+            problem = self._handle(command, now_s)
+            if problem:
+                self.errors.append((now_s, problem))
+            self._answer(command.ident, problem is None)
+
+    def _handle(self, command: sm1.Command, now_s: float) -> Optional[str]:
+        if command.ident == sm1.IDENT_INIT:
+            if self.running:
+                return 'init while the channel list runs (stop it first)'
+            params = command.init
+            problem = sm1.timing_problem(sm1.main_period_s(params.main_time),
+                                         sm1.group_time_s(params.group_time),
+                                         [sm1.PULSE_SINGLE], params.active_channels)
+            if problem:
+                return problem
+            self.init = params
+            self._parser.active_channels = len(params.active_channels)
+            return None
+        if command.ident == sm1.IDENT_UPDATE:
+            if self.init is None:
+                return 'update before init'
+            problem = sm1.timing_problem(sm1.main_period_s(self.init.main_time),
+                                         sm1.group_time_s(self.init.group_time),
+                                         [m for m, _, _ in command.pulses],
+                                         self.init.active_channels)
+            if problem:
+                return problem
+            self.pulses = list(command.pulses)
+            self.running = True
+            return None
+        if command.ident == sm1.IDENT_STOP:
+            self.running = False
+            self.pulses = []
+            self.init = None
+            self._parser.active_channels = None
+            return None
+        if self.running:
+            return 'single pulse while the channel list runs'
+        self.single_pulses.append((now_s, command.single))
+        return None
+
+
+class Sm1Emulator(Emulator):
+    """A RehaStim on a pty (same interface as the RehaStim2 :class:`Emulator`).
+
+    Parameters
+    ----------
+    link_path : str or None
+        If given, a symbolic link to the pty slave is created there.
+    """
+
+    def __init__(self, link_path: Optional[str] = None):
+        super().__init__(link_path)
+        self.device = RehaStimDevice(self._send, time.monotonic())
+
+
+def main(argv: Optional[List[str]] = None) -> int:
+    """Run the emulator until SIGINT/SIGTERM; print the pty slave path first."""
+    parser = argparse.ArgumentParser(description='RehaStim ScienceMode1 emulator on a pty')
+    parser.add_argument('--link', help='create a symbolic link to the pty slave here')
+    parser.add_argument('--fault', choices=FAULTS, help='fault to inject')
+    parser.add_argument('--fault-after-s', type=float, default=0.0,
+                        help='seconds after start to inject --fault (default 0)')
+    parser.add_argument('--vanish-after-s', type=float, default=None,
+                        help='close the pty after this many seconds (unplugged cable)')
+    parser.add_argument('--duration-s', type=float, default=None,
+                        help='exit after this many seconds')
+    args = parser.parse_args(argv)
+    if args.fault_after_s < 0:
+        parser.error('--fault-after-s must not be negative')
+    emu = Sm1Emulator(args.link)
+    stop = threading.Event()
+
+    def _on_signal(signum, frame):
+        stop.set()
+
+    signal.signal(signal.SIGINT, _on_signal)
+    signal.signal(signal.SIGTERM, _on_signal)
+    try:
+        path = emu.start()
+    except OSError as exc:
+        print(f'cannot create the pty or link: {exc}', file=sys.stderr)
+        return 1
+    print(path, flush=True)
+    start = time.monotonic()
+    fault_pending = args.fault is not None
+    try:
+        while not stop.is_set():
+            elapsed = time.monotonic() - start
+            if fault_pending and elapsed >= args.fault_after_s:
+                emu.inject(args.fault)
+                fault_pending = False
+                print(f'injected {args.fault}', file=sys.stderr, flush=True)
+            if args.vanish_after_s is not None and elapsed >= args.vanish_after_s:
+                emu.vanish()
+                print('vanished', file=sys.stderr, flush=True)
+                args.vanish_after_s = None
+            if args.duration_s is not None and elapsed >= args.duration_s:
+                break
+            stop.wait(0.01)
+    finally:
+        emu.stop()
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
