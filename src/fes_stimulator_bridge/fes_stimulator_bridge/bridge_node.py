@@ -26,7 +26,7 @@ from rclpy.lifecycle import Node, State, TransitionCallbackReturn
 from std_msgs.msg import Bool
 from std_srvs.srv import Trigger
 
-from fes_stimulator_bridge import core, safety, transport
+from fes_stimulator_bridge import core, safety, sciencemode1, transport, transport_sm1
 
 NODE_NAME = 'stimulator_bridge'
 
@@ -49,8 +49,10 @@ class StimulatorBridgeNode(Node):
             'Subject profile whose recruitment calibration maps excitation to pulses '
             '(config/subjects/<name>.yaml)', ro))
         self.declare_parameter('transport', 'mock', _descriptor(
-            "Stimulator transport: 'mock' (in-process RehaStim2 model) or 'serial' "
-            '(ScienceMode2 over serial_port)', ro))
+            "Stimulator transport: 'mock' (in-process RehaStim2 model), 'serial' "
+            "(ScienceMode2 over serial_port), 'serial_sciencemode1' (RehaStim, ScienceMode1 "
+            "over serial_port; no device watchdog) or 'mock_sciencemode1' (in-process "
+            'RehaStim model)', ro))
         self.declare_parameter('serial_port', '', _descriptor(
             'Serial device of the RehaStim2 (e.g. /dev/ttyUSB0) or the emulator pty path', ro))
         self.declare_parameter('autostart', True, _descriptor(
@@ -155,7 +157,26 @@ class StimulatorBridgeNode(Node):
             return transport.make_mock_transport(**kwargs)
         if kind == 'serial':
             return transport.make_serial_transport(p('serial_port'), **kwargs)
-        raise transport.TransportError(f"transport {kind!r} unknown; use 'mock' or 'serial'")
+        if kind in ('serial_sciencemode1', 'mock_sciencemode1'):
+            return self._sciencemode1_transport(kind, kwargs)
+        raise transport.TransportError(f"transport {kind!r} unknown; use 'mock', 'serial', "
+                                       f"'serial_sciencemode1' or 'mock_sciencemode1'")
+
+    def _sciencemode1_transport(self, kind, kwargs):
+        # The RehaStim has no watchdog: the transport's own dead-man stops it when updates
+        # cease while stimulating; it must not fire before the bridge's dead-man has zeroed.
+        p = lambda name: self.get_parameter(name).value  # noqa: E731
+        too_high = [c for c in p('max_current_ma') if c > sciencemode1.MAX_CURRENT_MA]
+        if too_high:
+            raise transport.TransportError(
+                f'max_current_ma {list(p("max_current_ma"))} exceeds the RehaStim maximum of '
+                f'{sciencemode1.MAX_CURRENT_MA} mA; lower it')
+        kwargs = dict(kwargs, host_deadman_s=max(transport_sm1.DEFAULT_HOST_DEADMAN_S,
+                                                 2.0 * p('deadman_timeout_s')),
+                      pulse_modes=[core.PULSE_MODES[m] for m in p('pulse_modes')])
+        if kind == 'mock_sciencemode1':
+            return transport_sm1.make_mock_sciencemode1_transport(**kwargs)
+        return transport_sm1.make_sciencemode1_transport(p('serial_port'), **kwargs)
 
     # -- lifecycle ------------------------------------------------------------------------------
     def on_configure(self, state: State) -> TransitionCallbackReturn:
