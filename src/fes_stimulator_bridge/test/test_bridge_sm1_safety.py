@@ -23,9 +23,22 @@ limits_strategy = st.builds(
     safety.SafetyLimits,
     st.lists(st.floats(0.0, 500.0), min_size=4, max_size=4),
     st.lists(st.floats(0.0, 130.0), min_size=4, max_size=4),    # 127-130 mA: above the RehaStim
-    st.lists(st.floats(1.0, 1e5), min_size=4, max_size=4),
-    st.lists(st.floats(1.0, 1e5), min_size=4, max_size=4),
+    st.lists(st.one_of(st.floats(1.0, 1e5), st.just(1e9)), min_size=4, max_size=4),
+    st.lists(st.one_of(st.floats(1.0, 1e5), st.just(1e9)), min_size=4, max_size=4),
     st.floats(0.005, 1.0))
+
+
+def _near(limit):
+    """Values at, just below and just above a limit (where an off-by-one would show)."""
+    return st.sampled_from([limit, limit + 1e-9, limit + 0.5, limit + 1.0, limit - 0.5,
+                            float(int(limit)), float(int(limit)) + 1.0])
+
+
+def _step_near(limits):
+    pws = st.tuples(*[_near(v) for v in limits.max_pulse_width_us]).map(list)
+    curs = st.tuples(*[_near(v) for v in limits.max_current_ma]).map(list)
+    return st.tuples(st.one_of(pws, hostile_channels), st.one_of(curs, hostile_channels),
+                     st.one_of(st.just(0.0), st.floats(0.0, 0.05), st.floats(0.0, 2.0)))
 
 
 def _wire_updates(transport):
@@ -52,8 +65,9 @@ def _assert_within(updates, limits, order=(0, 1, 2, 3)):
 
 
 @settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(limits_strategy, st.lists(step, min_size=1, max_size=40))
-def test_gate_then_sciencemode1_frames_never_exceed_the_limits(limits, stream):
+@given(limits_strategy, st.data())
+def test_gate_then_sciencemode1_frames_never_exceed_the_limits(limits, data):
+    stream = data.draw(st.lists(st.one_of(step, _step_near(limits)), min_size=1, max_size=40))
     gate = safety.SafetyGate(limits)
     transport = tp1.make_mock_sciencemode1_transport()
     transport.open(CFG)
