@@ -3,6 +3,8 @@ dead-man, close sends stop; over the in-process RehaStim model and over the pty 
 """
 
 import os
+import subprocess
+import sys
 import time
 
 from fes_model.profile import RecruitmentCalibration
@@ -266,3 +268,25 @@ def test_bridge_deadman_zeroes_then_stop_on_deactivate_over_the_pty(tmp_path):
     finally:
         bc.cleanup()
         emu.stop()
+
+
+def test_emulator_command_line(tmp_path):
+    link = str(tmp_path / 'rehastim')
+    proc = subprocess.Popen([sys.executable, '-m', 'fes_stimulator_bridge.emulator_sm1',
+                             '--link', link, '--duration-s', '3'],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        path = proc.stdout.readline().strip()
+        assert path.startswith('/dev/') and os.path.realpath(link) == path
+        t = tp1.make_sciencemode1_transport(link)
+        t.open(CFG)                                   # a real serial session with the command
+        t.update(PULSES)
+        t.close()
+        assert t.frames_acknowledged == 4 and t.fault() is None
+        assert proc.wait(timeout=10) == 0 and not os.path.exists(link)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    bad = subprocess.run([sys.executable, '-m', 'fes_stimulator_bridge.emulator_sm1',
+                          '--fault-after-s', '-1'], capture_output=True, text=True, timeout=30)
+    assert bad.returncode != 0 and 'must not be negative' in bad.stderr
