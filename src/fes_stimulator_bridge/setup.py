@@ -29,6 +29,7 @@ setup(
         'console_scripts': [
             'stimulator_bridge = fes_stimulator_bridge.bridge_node:main',
             'sciencemode2_emulator = fes_stimulator_bridge.emulator:main',
+            'sciencemode1_emulator = fes_stimulator_bridge.emulator_sm1:main',
         ],
     },
 )
