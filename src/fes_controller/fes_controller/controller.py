@@ -49,7 +49,7 @@ class MpcController:
         Horizon, step, weights, model kind, solver and failure policy.
     solver : object, optional
         Replaces the solver built from ``settings`` (anything with
-        ``solve(data, u_guess, x_guess) -> SolveResult``; used to inject failures in tests).
+        ``solve(data, u_guess, x_guess, cold) -> SolveResult``; used to inject failures).
     """
 
     def __init__(self, leg_model, settings=None, solver=None):
@@ -80,6 +80,7 @@ class MpcController:
         if activation is not None:
             self.activation_state[0::2] = np.clip(np.asarray(activation, float), 0.0, 1.0)
         self.consecutive_failures = 0
+        self.cold = True
 
     def model_state(self, x_mech):
         """Initial state of the prediction: measured mechanics (+ estimated activations)."""
@@ -128,10 +129,11 @@ class MpcController:
         data = ProblemData(x0=self.model_state(x_mech), past_excitation=self.past.copy(),
                            w=w, reference=np.asarray(reference, dtype=float),
                            angle_max_rad=tuple(float(v) for v in angle_max_rad))
+        self.last_problem = data
         start = time.perf_counter()
         result = None
         try:
-            result = self.solver.solve(data, self.plan, self.x_plan)
+            result = self.solver.solve(data, self.plan, self.x_plan, cold=self.cold)
             ok = bool(result.success) and np.all(np.isfinite(result.excitation))
             text = result.return_status
         except Exception as exc:  # noqa: B902 - a failing solve is a status, never a crash
@@ -141,6 +143,7 @@ class MpcController:
             result = SolveResult(False, text, 0, time.perf_counter() - start,
                                  self.plan.copy(), np.zeros((0, 0)))
         if ok:
+            self.cold = False
             self.consecutive_failures = 0
             plan = np.clip(result.excitation, 0.0, 1.0)
             command = plan[0].copy()
@@ -150,6 +153,7 @@ class MpcController:
             self.consecutive_failures += 1
             if self.consecutive_failures >= s.max_consecutive_failures:
                 plan = np.zeros_like(self.plan)
+                self.cold = True
                 command = np.zeros(NU)
                 status = STATUS_SOLVER_FAILED_ZERO
                 text = (f'{self.consecutive_failures} consecutive solver failures: commanding '
@@ -188,5 +192,6 @@ class MpcController:
                       command)
         self.plan = shift(np.zeros_like(self.plan))
         self.x_plan = None
+        self.cold = True
         return ControlStep(excitation=command, status=status, status_text=text,
                            consecutive_failures=self.consecutive_failures)

@@ -71,6 +71,9 @@ class MpcSettings:
     substeps: int = 4
     # SQP iterations per sample of the fast path (1 = real-time iteration).
     fast_iterations: int = 1
+    # SQP iterations of the fast path when the warm start is cold (first sample, after a
+    # reset or after commanding zero): converges the first plan before real-time iterations.
+    cold_start_iterations: int = 10
     ipopt_tol: float = 1e-8
     ipopt_max_iter: int = 200
     # Compile the fast path's QP builder with gcc (else CasADi's virtual machine evaluates it).
@@ -95,9 +98,10 @@ class MpcSettings:
                 raise ControllerConfigError(f'{name} must be in [0, 1000], got {value}')
         if not 1 <= int(self.substeps) <= 20:
             raise ControllerConfigError(f'substeps must be in [1, 20], got {self.substeps}')
-        if not 1 <= int(self.fast_iterations) <= 50:
-            raise ControllerConfigError(
-                f'fast_iterations must be in [1, 50], got {self.fast_iterations}')
+        for name in ('fast_iterations', 'cold_start_iterations'):
+            if not 1 <= int(getattr(self, name)) <= 50:
+                raise ControllerConfigError(
+                    f'{name} must be in [1, 50], got {getattr(self, name)}')
         if int(self.max_consecutive_failures) < 1:
             raise ControllerConfigError(
                 f'max_consecutive_failures must be >= 1, got {self.max_consecutive_failures}')
@@ -363,8 +367,9 @@ class FastSolver:
         grad = ca.densify(ca.mtimes(jac.T, r_y) + lam[1] * h * uv)
         inputs = [u, x0, past, w, ref, norm, lam]
         names = ['u', 'x0', 'past', 'w', 'ref', 'norm', 'lam']
-        qp_data = ca.Function('fes_mpc_qp_' + model.name, inputs, [hess, grad],
-                              names, ['H', 'g'])
+        cost = ca.sumsqr(r_y) + lam[1] * h * ca.sumsqr(uv)
+        qp_data = ca.Function('fes_mpc_qp_' + model.name, inputs, [hess, grad, cost],
+                              names, ['H', 'g', 'cost'])
         roll = ca.Function('fes_mpc_roll_' + model.name, [u, x0, past, w],
                            [ca.horzcat(*xrs)], ['u', 'x0', 'past', 'w'], ['x'])
         if settings.compile_c:
@@ -396,21 +401,27 @@ class FastSolver:
     def qp_matrices(self, uv, data):
         """Condensed Gauss-Newton QP (H, g) at the commands ``uv`` (flat, step-major)."""
         s = self.settings
-        hess, grad = self.qp_data(
+        hess, grad, cost = self.qp_data(
             uv.reshape(self.n, NU).T, data.x0, data.past_excitation,
             np.asarray(data.w, float).T, np.asarray(data.reference, float).T,
             np.asarray(data.angle_max_rad, float), np.array([s.lambda1, s.lambda2]))
-        return np.asarray(hess), np.asarray(grad).ravel()
+        return np.asarray(hess), np.asarray(grad).ravel(), float(cost)
 
-    def solve(self, data, u_guess, x_guess=None):
-        """One or more Gauss-Newton steps from ``u_guess`` (N, 4); returns a SolveResult."""
+    def solve(self, data, u_guess, x_guess=None, cold=False):
+        """Gauss-Newton step(s) from ``u_guess`` (N, 4); returns a SolveResult.
+
+        ``fast_iterations`` steps (1: real-time iteration), ``cold_start_iterations`` when
+        ``cold`` (no previous solution to warm-start from).
+        """
         start = time.perf_counter()
         uv = np.clip(np.asarray(u_guess, float), 0.0, 1.0).ravel()
         success = True
         status = 'SOLVER_RET_SUCCESS'
         iterations = 0
-        for _ in range(int(self.settings.fast_iterations)):
-            hess, grad = self.qp_matrices(uv, data)
+        n_iter = self.settings.cold_start_iterations if cold else self.settings.fast_iterations
+        xs = None
+        for _ in range(int(n_iter)):
+            hess, grad, cost0 = self.qp_matrices(uv, data)
             iterations += 1
             guess = np.where(uv <= 1e-9, LOWER, np.where(uv >= 1.0 - 1e-9, UPPER, FREE))
             step, ok, _, _ = solve_box_qp(hess, grad, -uv, 1.0 - uv, guess)
@@ -427,10 +438,24 @@ class FastSolver:
             if not np.all(np.isfinite(step)):
                 success, status = False, 'non-finite QP step'
                 break
-            uv = np.clip(uv + step, 0.0, 1.0)
-            if np.max(np.abs(step)) < 1e-10:
+            # Backtracking on the cost itself (the Gauss-Newton model can overshoot where the
+            # leg is far from linear): never accept a plan worse than the warm start.
+            alpha = 1.0
+            for _ in range(4):
+                cand = np.clip(uv + alpha * step, 0.0, 1.0)
+                xs_c = self.rollout(cand, data)
+                terms = self._terms(xs_c, cand, data)
+                cost_c = float(sum(r @ r for r in terms))
+                if np.isfinite(cost_c) and cost_c <= cost0:
+                    break
+                alpha *= 0.5
+            else:
                 break
-        xs = self.rollout(uv, data)
+            uv, xs = cand, xs_c
+            if np.max(np.abs(alpha * step)) < 1e-10:
+                break
+        if xs is None:
+            xs = self.rollout(uv, data)
         r_hip, r_knee, r_u = self._terms(xs, uv, data)
         if not np.all(np.isfinite(xs)):
             success, status = False, 'non-finite prediction'
@@ -439,6 +464,14 @@ class FastSolver:
             solve_time_s=time.perf_counter() - start,
             excitation=uv.reshape(-1, NU), states=xs, cost_hip=float(r_hip @ r_hip),
             cost_knee=float(r_knee @ r_knee), cost_excitation=float(r_u @ r_u))
+
+    def evaluate(self, data, u):
+        """Prediction and eq. 8 terms of the plan ``u`` (N, 4) without optimizing."""
+        uv = np.clip(np.asarray(u, float), 0.0, 1.0).ravel()
+        xs = self.rollout(uv, data)
+        r_hip, r_knee, r_u = self._terms(xs, uv, data)
+        return SolveResult(True, 'evaluated', 0, 0.0, uv.reshape(-1, NU), xs,
+                           float(r_hip @ r_hip), float(r_knee @ r_knee), float(r_u @ r_u))
 
     def rollout(self, uv, data):
         """Predicted states (N + 1, nx) under the commands ``uv``."""
@@ -478,19 +511,29 @@ class IpoptSolver:
         self.terms = ca.Function('terms', [z, sym.p], [terms])
         opts = {'ipopt.print_level': 0, 'print_time': False, 'ipopt.sb': 'yes',
                 'ipopt.tol': settings.ipopt_tol, 'ipopt.max_iter': settings.ipopt_max_iter,
-                'error_on_fail': False}
+                'error_on_fail': False, 'show_eval_warnings': False}
         self.nlp = ca.nlpsol('fes_mpc_ipopt', 'ipopt', nlp, opts)
+        # Single-shooting rollout of a guess: a consistent start for the shooting states.
+        xr = sym.x0
+        rolled = [xr]
+        for k in range(n):
+            xr = model.step(xr, model.effective_excitation(u, sym.past, k), sym.w[:, k],
+                            sym.w[:, k + 1])
+            rolled.append(xr)
+        self.roll = ca.Function('roll', [ca.vec(u), sym.p], [ca.horzcat(*rolled)])
         self.lbz = np.concatenate([np.full(self.nz_x, -np.inf), np.zeros(NU * n)])
         self.ubz = np.concatenate([np.full(self.nz_x, np.inf), np.ones(NU * n)])
 
-    def solve(self, data, u_guess, x_guess=None):
+    def solve(self, data, u_guess, x_guess=None, cold=False):
         """Solve to convergence from the guess; returns a SolveResult."""
         start = time.perf_counter()
         p = _Symbols.values(data, self.settings)
         n, nx = self.n, self.model.nx
         u0 = np.clip(np.asarray(u_guess, float), 0.0, 1.0)
         if x_guess is None or np.shape(x_guess) != (n + 1, nx):
-            x_guess = np.tile(np.asarray(data.x0, float), (n + 1, 1))
+            x_guess = np.asarray(self.roll(u0.ravel(), p)).T
+            if not np.all(np.isfinite(x_guess)):
+                x_guess = np.tile(np.asarray(data.x0, float), (n + 1, 1))
         z0 = np.concatenate([np.asarray(x_guess, float)[1:].ravel(), u0.ravel()])
         sol = self.nlp(x0=z0, p=p, lbx=self.lbz, ubx=self.ubz, lbg=0, ubg=0)
         stats = self.nlp.stats()

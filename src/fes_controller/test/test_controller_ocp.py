@@ -1,0 +1,250 @@
+"""The optimizer: fast path vs IPOPT, first move vs an unconstrained QP, bounds, delay."""
+
+from dataclasses import replace
+
+import casadi as ca
+from fes_model.dynamics import LegModel
+from fes_model.profile import load_profile
+import numpy as np
+import pytest
+
+from fes_controller.ocp import (ControllerConfigError, delay_steps, FastSolver, IpoptSolver,
+                                MpcSettings, PredictionModel, ProblemData)
+from fes_controller.offline import _interp_w, initial_state, run_closed_loop
+
+# Stated tolerance of fast path (Gauss-Newton iterated to convergence) vs IPOPT on the same
+# problem: both converge to the same KKT point, so the plans agree to the solvers' accuracy.
+PLAN_TOL = 2e-3
+COST_RTOL = 1e-4
+
+
+def problem_from_gait(model, gait, t0, n, step_s=0.02, activation=None):
+    """ProblemData of a horizon starting at t0 on a trajectory, state on the reference."""
+    times = t0 + step_s * np.arange(n + 1)
+    w = _interp_w(gait, times)
+    ref = np.column_stack([np.interp(times, gait.time_s, gait.hip_angle_rad),
+                           np.interp(times, gait.time_s, gait.knee_angle_rad)])
+    x0 = np.zeros(model.nx)
+    shifted = gait.resample(step_s)
+    idx = int(round((t0 - gait.time_s[0]) / step_s))
+    sub = type(gait)(**{name: getattr(shifted, name)[idx:] for name in gait.array_names()})
+    x0[:4] = initial_state(sub)
+    if activation is not None and model.nx > 4:
+        x0[4::2] = activation
+    return ProblemData(x0=x0, past_excitation=np.full((4, model.max_delay), 0.05), w=w,
+                       reference=ref[1:], angle_max_rad=(gait.hip_angle_max_rad,
+                                                         gait.knee_angle_max_rad))
+
+
+@pytest.fixture(scope='module')
+def able_model():
+    return LegModel(load_profile('able_bodied'))
+
+
+@pytest.fixture(scope='module')
+def captured():
+    """Closed-loop problems of both model kinds, captured once per module."""
+    full = closed_loop_problems('full')
+    reduced_model = PredictionModel.from_leg_model(LegModel(load_profile('able_bodied')),
+                                                   'reduced', 0.02, 4)
+    reduced = [(replace(data, x0=data.x0[:4]), guess) for data, guess in full[1]]
+    return {'full': full, 'reduced': (reduced_model, reduced)}
+
+
+def closed_loop_problems(model_kind, times_s=(0.5, 1.1, 1.7)):
+    """Horizon problems met by the (full-model) controller in a closed loop on the real gait.
+
+    For the reduced model the same problems start from the mechanical state alone.
+    """
+    from fes_tools.gait_data import load_reference_gait
+    from fes_controller.controller import MpcController
+    gait = load_reference_gait()
+    leg = LegModel(load_profile('able_bodied'))
+    ctrl = MpcController(leg, MpcSettings(model='full'))
+    problems = []
+
+    class Capture:
+        def __init__(self, inner):
+            self.inner = inner
+
+        def solve(self, data, u_guess, x_guess=None, cold=False):
+            t = round(len(problems_all) * 0.02, 6)
+            problems_all.append(data)
+            if any(abs(t - s) < 1e-9 for s in times_s):
+                problems.append((data, np.array(u_guess)))
+                if model_kind == 'reduced':
+                    problems[-1] = (replace(data, x0=data.x0[:4]), problems[-1][1])
+            return self.inner.solve(data, u_guess, x_guess, cold)
+
+    problems_all = []
+    ctrl.solver = Capture(ctrl.solver)
+    run_closed_loop('able_bodied', None, gait, duration_s=max(times_s) + 0.02,
+                    controller=ctrl)
+    return PredictionModel.from_leg_model(leg, model_kind, 0.02, 4), problems
+
+
+@pytest.mark.parametrize('kind', ['full', 'reduced'])
+def test_fast_path_matches_ipopt_on_the_same_problem(kind, captured):
+    model, problems = captured[kind]
+    fast = FastSolver(model, MpcSettings(model=kind, fast_iterations=50))
+    ipopt = IpoptSolver(model, MpcSettings(model=kind, solver='ipopt', ipopt_tol=1e-8))
+    assert len(problems) == 3
+    converged = 0
+    for data, guess in problems:
+        a = fast.solve(data, guess)
+        b = ipopt.solve(data, guess)
+        assert a.success, a.return_status
+        if b.success:
+            converged += 1
+            assert np.max(np.abs(a.excitation - b.excitation)) < PLAN_TOL
+            assert abs(a.cost_total - b.cost_total) <= COST_RTOL * b.cost_total
+            # The optimum actually moves the muscles (the comparison is not between zeros).
+            assert np.max(b.excitation) > 0.02
+        else:
+            # IPOPT can stall at the model's non-smooth points (torque-angle clipping); the
+            # Gauss-Newton solution is then at least as good on the same cost.
+            assert a.cost_total <= b.cost_total * (1 + COST_RTOL)
+    assert converged >= 2
+    # One real-time iteration from the warm start never increases the cost (line search).
+    rti = FastSolver(model, MpcSettings(model=kind))
+    for data, guess in problems:
+        start_cost = rti.evaluate(data, guess).cost_total
+        assert rti.solve(data, guess).cost_total <= start_cost
+
+
+def _linear_model(nx=4):
+    """Stable linear 'leg' xdot = A x + B u + c (thigh, thigh vel, knee, knee vel)."""
+    a_mat = np.array([[0, 1, 0, 0], [-30, -3, 4, 0], [0, 0, 0, 1], [5, 0, -40, -4.0]])
+    # Each joint's two inputs push the same way (the min-norm optimum then has one sign) and
+    # the constant load needs a positive push: the unconstrained optimum is interior.
+    b_mat = np.array([[0, 0, 0, 0], [20, 12, 0, 0], [0, 0, 0, 0], [0, 0, 30, 18.0]])
+    c_vec = np.array([0, -8.0, 0, -10.0])
+    x = ca.SX.sym('x', nx)
+    u = ca.SX.sym('u', 4)
+    w = ca.SX.sym('w', 8)
+    f = ca.Function('f', [x, u, w], [ca.mtimes(a_mat, x) + ca.mtimes(b_mat, u) + c_vec
+                                     + 0 * w[0]])
+    return f, a_mat, b_mat, c_vec
+
+
+def _rk4_matrices(a_mat, b_mat, c_vec, h, substeps):
+    """Exact RK4 map of a linear ODE over one step: x+ = Ad x + Bd u + cd."""
+    hs = h / substeps
+    m = hs * a_mat
+    eye = np.eye(len(a_mat))
+    phi = eye + m + m @ m / 2 + m @ m @ m / 6 + m @ m @ m @ m / 24
+    gam = hs * (eye + m / 2 + m @ m / 6 + m @ m @ m / 24)
+    ad, bd, cd = eye, np.zeros_like(b_mat), np.zeros_like(c_vec)
+    for _ in range(substeps):
+        ad, bd, cd = phi @ ad, phi @ bd + gam @ b_mat, phi @ cd + gam @ c_vec
+    return ad, bd, cd
+
+
+@pytest.mark.parametrize('solver_cls', [FastSolver, IpoptSolver])
+def test_first_move_matches_unconstrained_qp_on_linear_model(solver_cls):
+    f, a_mat, b_mat, c_vec = _linear_model()
+    n, h, sub, lam1, lam2 = 12, 0.02, 2, 0.5, 1e-3
+    delay_s = np.array([0.02, 0.02, 0.04, 0.04])
+    model = PredictionModel(f, 4, delay_s, h, sub, 'linear')
+    d = model.delay_steps
+    ad, bd, cd = _rk4_matrices(a_mat, b_mat, c_vec, h, sub)
+    # Reference = response to an interior excitation pattern, so the optimum is interior.
+    rng = np.random.default_rng(3)
+    u_true = 0.5 + 0.2 * np.sin(np.arange(n + 4)[:, None] * 0.5 + np.arange(4))
+    past = rng.uniform(0.3, 0.7, (4, model.max_delay))
+    x0 = np.array([0.2, 0.0, 0.4, 0.0])
+    settings = MpcSettings(horizon_steps=n, step_s=h, substeps=sub, lambda1=lam1,
+                           lambda2=lam2, model='reduced', ipopt_tol=1e-12)
+
+    def effective(u, k):  # noqa: E306
+        return np.array([past[i, model.max_delay - d[i] + k] if k < d[i] else u[k - d[i], i]
+                         for i in range(4)])
+
+    x, ref = x0, []
+    for k in range(n):
+        x = ad @ x + bd @ effective(u_true, k) + cd
+        ref.append([x[0], x[2]])
+    ref = np.array(ref) + 0.01
+    data = ProblemData(x0=x0, past_excitation=past, w=np.zeros((n + 1, 8)), reference=ref,
+                       angle_max_rad=(0.5, 1.0))
+    # Batch least squares (independent of CasADi): y = Y0 + M u over the flat commands.
+    nv = 4 * n
+    x, y0 = x0, []
+    for k in range(n):
+        x = ad @ x + bd @ effective(np.zeros((n, 4)), k) + cd
+        y0.append([x[0], x[2]])
+    y0 = np.array(y0)
+    mat = np.zeros((n, 2, nv))
+    for col in range(nv):
+        u = np.zeros((n, 4))
+        u.flat[col] = 1.0
+        x, resp = np.zeros(4), []
+        for k in range(n):
+            e = np.array([0.0 if k < d[i] else u[k - d[i], i] for i in range(4)])
+            x = ad @ x + bd @ e
+            resp.append([x[0], x[2]])
+        mat[:, :, col] = resp
+    wy = np.array([np.sqrt(lam1 * h) / 0.5, np.sqrt(h) / 1.0])
+    rows = np.vstack([wy[0] * mat[:, 0, :], wy[1] * mat[:, 1, :],
+                      np.sqrt(lam2 * h) * np.eye(nv)])
+    rhs = np.concatenate([wy[0] * (ref[:, 0] - y0[:, 0]), wy[1] * (ref[:, 1] - y0[:, 1]),
+                          np.zeros(nv)])
+    u_star = np.linalg.lstsq(rows, rhs, rcond=None)[0].reshape(n, 4)
+    # Commands that act inside the horizon are interior: the bounds are inactive.
+    active = np.array([[k + d[i] < n for i in range(4)] for k in range(n)])
+    assert np.all((u_star[active] > 0.01) & (u_star[active] < 0.99))
+    sol = solver_cls(model, settings).solve(data, np.full((n, 4), 0.3))
+    assert sol.success
+    np.testing.assert_allclose(sol.excitation[0], u_star[0], atol=1e-6)
+    np.testing.assert_allclose(sol.excitation[active], u_star[active], atol=1e-5)
+
+
+def test_bounds_always_hold_under_extreme_references(able_model):
+    from fes_tools.gait_data import load_reference_gait
+    gait = load_reference_gait()
+    rng = np.random.default_rng(7)
+    for kind in ('full', 'reduced'):
+        model = PredictionModel.from_leg_model(able_model, kind, 0.02, 4)
+        # Tracking weighted far above effort, so the far references saturate muscles.
+        strong = dict(model=kind, horizon_steps=15, lambda1=50.0, lambda2=1e-3)
+        solvers = [FastSolver(model, MpcSettings(**strong, fast_iterations=3))]
+        if kind == 'reduced':
+            solvers.append(IpoptSolver(model, MpcSettings(**strong, solver='ipopt',
+                                                          ipopt_max_iter=25)))
+        for trial in range(3):
+            data = problem_from_gait(model, gait, rng.uniform(0.0, 2.0), 15)
+            # Far-away references (hip +-60 deg, knee 0..120 deg) push every muscle to a bound.
+            data.reference = np.column_stack([rng.uniform(-1.0, 1.0, 15),
+                                              rng.uniform(0.0, 2.1, 15)])
+            guess = rng.uniform(-0.5, 1.5, (15, 4))
+            for solver in solvers:
+                sol = solver.solve(data, guess)
+                assert np.all(sol.excitation >= 0.0) and np.all(sol.excitation <= 1.0)
+            # The active-set QP puts the pushed muscles exactly on their bounds.
+            fast_plan = solvers[0].solve(data, guess).excitation
+            assert np.any(fast_plan == 1.0) and np.any(fast_plan == 0.0)
+
+
+def test_commands_act_only_after_the_delay(able_model):
+    model = PredictionModel.from_leg_model(able_model, 'full', 0.02, 4)
+    fast = FastSolver(model, MpcSettings())
+    assert np.all(model.delay_steps == np.ceil(able_model.delay_s / 0.02 - 1e-9))
+    x0 = np.zeros(12)
+    data = ProblemData(x0=x0, past_excitation=np.zeros((4, model.max_delay)),
+                       w=np.zeros((26, 8)), reference=np.zeros((25, 2)),
+                       angle_max_rad=(0.4, 1.1))
+    rest = fast.rollout(np.zeros(100), data)
+    full_on = fast.rollout(np.ones(100), data)
+    d = int(model.delay_steps.min())
+    # Up to the delay the commands have not reached the muscles: identical predictions.
+    np.testing.assert_array_equal(rest[:d + 1], full_on[:d + 1])
+    assert np.max(np.abs(full_on[d + 1, 4::2] - rest[d + 1, 4::2])) > 1e-4
+
+
+def test_bad_settings_are_named():
+    with pytest.raises(ControllerConfigError, match='solver'):
+        MpcSettings(solver='acados').validate()
+    with pytest.raises(ControllerConfigError, match='horizon_steps'):
+        MpcSettings(horizon_steps=1).validate()
+    with pytest.raises(ControllerConfigError, match='delay_s'):
+        delay_steps([0.03, -1, 0, 0], 0.02)
