@@ -18,6 +18,9 @@ plant:
     initial_knee_velocity_rad_s: 0.0
     publish_clock: false               # publish /clock (sim-time mode)
     real_time_factor: 1.0              # simulated s per wall s of the tick timer
+    hold_until_start: true             # leg held after start/reset until gait or command
+    lock_step: false                   # advance lock_step_period_s per command instead
+    lock_step_period_s: 0.02           # s
 
 controller:
   ros__parameters:

@@ -164,6 +164,24 @@ class Plant:
                                z_flat.reshape((NZ_PLANT, n), order='F'))
         return self._chunks[n]
 
+    def warm_up(self, n_steps=None):
+        """Compile now the step functions that advancing ``n_steps`` at once will use.
+
+        Without ``n_steps`` every chunk size is compiled. Compilation otherwise happens on first
+        use, which would stall a real-time loop for a fraction of a second.
+        """
+        sizes = []
+        if n_steps is None:
+            sizes = list(CHUNK_SIZES)
+        else:
+            rest = int(n_steps)
+            for size in CHUNK_SIZES:
+                if rest >= size:
+                    sizes.append(size)
+                    rest %= size
+        for size in sizes:
+            self._chunk(size)
+
     def advance(self, excitation_seq, w_seq):
         """Advance one physics step per column of ``excitation_seq`` (4 x n) and ``w_seq``.
 

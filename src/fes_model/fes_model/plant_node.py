@@ -34,6 +34,12 @@ Stale or missing input (the documented policy)
 Each timer tick advances the plant by exactly ``1 / publish_rate_hz`` of simulation time, so
 the node is deterministic for the same sequence of inputs per tick.
 
+Hold until start (``hold_until_start``, default true): after start-up and after every reset
+the leg is held still (published, not integrated, simulation time stopped) until the trial
+starts with the first gait input or the first non-zero command; the requested hip angle is then
+re-applied relative to the trunk angle of that moment (the reset itself may come before any
+trunk angle is known).
+
 Lock-step mode (``lock_step: true``): the plant advances by ``lock_step_period_s`` each time a
 command (excitation or stimulation) arrives and then publishes, so a state-triggered controller
 and the plant alternate deterministically and as fast as they can; until the first command the
@@ -173,6 +179,11 @@ class PlantNode(Node):
             'lock_step_period_s', 0.02, _float_descriptor(
                 'Simulation time advanced per command in lock-step mode, s', 0.001, 1.0,
                 True)).value
+        self._hold_until_start = self.declare_parameter(
+            'hold_until_start', True, ParameterDescriptor(
+                description='After start-up and after every reset, hold the leg still (not '
+                            'integrated, still published) until the trial starts: the first '
+                            'gait input or the first non-zero command', read_only=True)).value
         rtf = self.declare_parameter(
             'real_time_factor', 1.0, _float_descriptor(
                 'Simulated seconds per wall second of the tick timer', 0.01, 100.0,
@@ -190,6 +201,8 @@ class PlantNode(Node):
         self._in_stance = False
         self._stale_warned = False
         self._gait_stale_warned = False
+        self._held = False
+        self._pending_reset = None
         self._reset_to(*self._initial)
 
         if mode == 'excitation':
@@ -208,6 +221,8 @@ class PlantNode(Node):
                            if self._publish_clock else None)
         self.create_service(ResetLeg, topics.PLANT_RESET_SERVICE, self._on_reset)
         self._received_command = False
+        for duration in (self._period_s, self._lock_step_period_s):
+            self.plant.warm_up(int(math.floor(duration * physics_rate + 1e-9)))
         self._timer = self.create_timer(self._period_s / rtf, self._tick)
         self.get_logger().info(
             f'plant: subject {self.profile.name} ({self.profile.source}), physics '
@@ -234,7 +249,7 @@ class PlantNode(Node):
             self.get_logger().warning('excitation outside [0, 1] received; clipped',
                                       throttle_duration_sec=1.0)
         self._stale_warned = False
-        self._after_command()
+        self._after_command(raw)
 
     def _on_stimulation(self, msg):
         u, problems = stimulation_to_excitation(msg, self.profile)
@@ -242,10 +257,12 @@ class PlantNode(Node):
             self.get_logger().warning(problem, throttle_duration_sec=1.0)
         self._policy.update(u, self.plant.time_s)
         self._stale_warned = False
-        self._after_command()
+        self._after_command(u)
 
-    def _after_command(self):
+    def _after_command(self, u):
         self._received_command = True
+        if self._held and np.any(np.nan_to_num(np.asarray(u, dtype=float)) > 0.0):
+            self._release()
         if self._lock_step:
             self._advance(self._lock_step_period_s)
 
@@ -263,6 +280,17 @@ class PlantNode(Node):
         self._w_time_s = self.plant.time_s
         self._in_stance = bool(msg.sample[0].in_stance)
         self._gait_stale_warned = False
+        if self._held:
+            self._release()
+
+    def _release(self):
+        """End the hold: re-apply the requested joint angles with the current trunk angle."""
+        self._held = False
+        if self._pending_reset is not None:
+            x = self.plant.model.state_from_joint_angles(*self._pending_reset, self._current_w())
+            self.plant.reset(x_mech=x, time_s=self.plant.time_s)
+            self._pending_reset = None
+        self.get_logger().info(f'trial start at t = {self.plant.time_s:.3f} s: simulating')
 
     def _current_w(self):
         t = self.plant.time_s
@@ -283,6 +311,8 @@ class PlantNode(Node):
         x = self.plant.model.state_from_joint_angles(hip, hip_vel, knee, knee_vel, w)
         self.plant.reset(x_mech=x, time_s=self.plant.time_s)
         self._policy.clear()
+        self._held = self._hold_until_start
+        self._pending_reset = (hip, hip_vel, knee, knee_vel) if self._held else None
 
     def _on_reset(self, request, response):
         values = (request.hip_angle_rad, request.hip_velocity_rad_s, request.knee_angle_rad,
@@ -312,6 +342,9 @@ class PlantNode(Node):
         self._advance(self._period_s)
 
     def _advance(self, duration_s):
+        if self._held:
+            self._publish(self._current_w())
+            return
         t = self.plant.time_s
         if self._policy.is_stale(t) and self._policy.age_s(t) < math.inf \
                 and not self._stale_warned:

@@ -72,7 +72,8 @@ def _spin_for(node, seconds):
 
 
 def test_node_publishes_at_rate_reacts_and_resets(probe):
-    proc = _start('-p', 'publish_rate_hz:=100.0', '-p', 'subject_profile:=able_bodied')
+    proc = _start('-p', 'publish_rate_hz:=100.0', '-p', 'subject_profile:=able_bodied',
+                  '-p', 'initial_knee_angle_rad:=0.6')
     try:
         got = _Collector(probe)
         exc_pub = probe.create_publisher(MuscleExcitation, topics.EXCITATION, qos.COMMAND_QOS)
@@ -89,6 +90,8 @@ def test_node_publishes_at_rate_reacts_and_resets(probe):
         rest = got.states[-1][1]
         assert got.joints[-1].name == ['hip', 'knee']
         assert all(a == 0.0 for a in rest.activation)
+        # Held until the trial starts: the initial state, unchanged.
+        assert rest.knee_angle_rad == pytest.approx(0.6, abs=1e-12)
         # Knee extensor on: activation rises and the knee extends.
         msg = MuscleExcitation()
         msg.excitation = [0.0, 0.0, 0.0, 0.8]
@@ -130,7 +133,8 @@ def test_node_publishes_at_rate_reacts_and_resets(probe):
 
 
 def test_node_stimulation_mode_and_gait_inputs(probe):
-    proc = _start('-p', 'input_mode:=stimulation', '-p', 'publish_rate_hz:=100.0')
+    proc = _start('-p', 'input_mode:=stimulation', '-p', 'publish_rate_hz:=100.0',
+                  '-p', 'initial_hip_angle_rad:=0.3')
     profile = load_profile('able_bodied')
     try:
         got = _Collector(probe)
@@ -146,12 +150,19 @@ def test_node_stimulation_mode_and_gait_inputs(probe):
                                  frequency_hz=33.0)
         ref = GaitReference()
         ref.sample = [GaitSample(trunk_angle_rad=0.2, grf_y_n=0.0)]
+        end = time.monotonic() + 0.3
+        while time.monotonic() < end:  # the gait input starts the trial
+            gait_pub.publish(ref)
+            _spin_for(probe, 0.05)
         end = time.monotonic() + 1.2
         while time.monotonic() < end:
             stim_pub.publish(cmd)
             gait_pub.publish(ref)
             _spin_for(probe, 0.05)
         state = got.states[-1][1]
+        # The held initial hip angle is re-applied relative to the first trunk angle received.
+        first_with_trunk = next(m for _, m in got.states if m.trunk_angle_rad == 0.2)
+        assert first_with_trunk.hip_angle_rad == pytest.approx(0.3, abs=0.01)
         assert state.activation[0] > 0.3
         assert state.activation[1] == 0.0
         assert state.trunk_angle_rad == pytest.approx(0.2)
