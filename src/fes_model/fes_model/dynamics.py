@@ -427,3 +427,37 @@ class LegModel:
                               'CasADi virtual machine', RuntimeWarning, stacklevel=2)
         self._step_cache[key] = func
         return func
+
+
+def carry_point_with_shank(profile, point, reference_x_mech, x_mech):
+    """Move a world point fixed to the shank-foot from a reference posture to the current one.
+
+    The centre of pressure is measured in the recorded (reference) posture; treating it as a
+    point of the shank-foot, this returns where that point is in the current posture, so the
+    ground reaction force keeps acting on the foot when the leg deviates from the reference.
+
+    Parameters
+    ----------
+    profile : SubjectProfile
+        Supplies the thigh length.
+    point : array_like of 2
+        Point relative to the hip in world axes in the reference posture, m.
+    reference_x_mech, x_mech : array_like
+        Reference and current mechanical states (thigh angle at [0], knee angle at [2]).
+
+    Returns
+    -------
+    numpy.ndarray
+        The point relative to the hip in the current posture, m.
+    """
+    l_t = profile.thigh.length_m
+
+    def knee_and_shank(x):
+        th, k = float(x[0]), float(x[2])
+        return l_t * np.array([math.sin(th), -math.cos(th)]), th - k
+
+    knee_ref, s_ref = knee_and_shank(reference_x_mech)
+    knee_now, s_now = knee_and_shank(x_mech)
+    d = s_now - s_ref
+    rot = np.array([[math.cos(d), -math.sin(d)], [math.sin(d), math.cos(d)]])
+    return knee_now + rot @ (np.asarray(point, dtype=float) - knee_ref)

@@ -28,6 +28,11 @@ Stale or missing input (the documented policy)
 - Gait inputs: the last sample is held for ``gait_timeout_s``; after that (and before the first
   message) the hip is fixed (no hip acceleration), no ground reaction force acts and the trunk
   keeps its last angle with zero velocity.
+- Ground reaction force: with ``grf_point: body_fixed`` (default) the recorded centre of
+  pressure is taken as a point of the shank-foot in the reference posture of the same sample
+  (desired hip and knee angles) and carried with the shank into the current posture, so the
+  force keeps acting on the foot when the leg deviates; ``world`` applies it at the recorded
+  point as is (what a model-based controller predicts with).
 - A simulation that blows up (non-finite state) is logged and the plant is reset to the
   initial state; the node never crashes on input.
 
@@ -62,12 +67,14 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
 from fes_model.conventions import JOINT_NAMES, NUM_MUSCLES
+from fes_model.dynamics import carry_point_with_shank
 from fes_model.gait import NW
 from fes_model.plant import Plant, StaleInputPolicy
 from fes_model.profile import ProfileError, load_profile
 from fes_model.recruitment import excitation_from_stimulation
 
 INPUT_MODES = ('excitation', 'stimulation')
+GRF_POINTS = ('body_fixed', 'world')
 
 
 def _float_descriptor(description, lo, hi, read_only=False):
@@ -179,6 +186,12 @@ class PlantNode(Node):
             'lock_step_period_s', 0.02, _float_descriptor(
                 'Simulation time advanced per command in lock-step mode, s', 0.001, 1.0,
                 True)).value
+        self._grf_point = self.declare_parameter(
+            'grf_point', 'body_fixed', ParameterDescriptor(
+                description="Where the measured GRF acts: 'body_fixed' (the centre of pressure "
+                            'of the reference posture carried with the shank-foot into the '
+                            "current posture) or 'world' (the recorded point as is)",
+                read_only=True)).value
         self._hold_until_start = self.declare_parameter(
             'hold_until_start', True, ParameterDescriptor(
                 description='After start-up and after every reset, hold the leg still (not '
@@ -188,6 +201,9 @@ class PlantNode(Node):
             'real_time_factor', 1.0, _float_descriptor(
                 'Simulated seconds per wall second of the tick timer', 0.01, 100.0,
                 True)).value
+        if self._grf_point not in GRF_POINTS:
+            raise ValueError(f'parameter grf_point = {self._grf_point!r} is invalid; use one '
+                             'of: ' + ', '.join(GRF_POINTS))
         if mode not in INPUT_MODES:
             raise ValueError(f'parameter input_mode = {mode!r} is invalid; use one of: '
                              + ', '.join(INPUT_MODES))
@@ -197,6 +213,7 @@ class PlantNode(Node):
         self._period_s = 1.0 / publish_rate
         self._policy = StaleInputPolicy(timeout, decay)
         self._w = np.zeros(NW)
+        self._w_ref_x = np.zeros(4)
         self._w_time_s = None
         self._in_stance = False
         self._stale_warned = False
@@ -277,6 +294,9 @@ class PlantNode(Node):
                                       throttle_duration_sec=1.0)
             return
         self._w = w
+        sample = msg.sample[0]
+        self._w_ref_x = np.array([sample.hip_angle_rad - sample.trunk_angle_rad, 0.0,
+                                  sample.knee_angle_rad, 0.0])
         self._w_time_s = self.plant.time_s
         self._in_stance = bool(msg.sample[0].in_stance)
         self._gait_stale_warned = False
@@ -295,6 +315,11 @@ class PlantNode(Node):
     def _current_w(self):
         t = self.plant.time_s
         if self._w_time_s is not None and t - self._w_time_s <= self._gait_timeout_s:
+            if self._grf_point == 'body_fixed' and (self._w[4] != 0.0 or self._w[5] != 0.0):
+                w = self._w.copy()
+                w[6:8] = carry_point_with_shank(self.profile, w[6:8], self._w_ref_x,
+                                                self.plant.x_mech)
+                return w
             return self._w
         if self._w_time_s is not None and not self._gait_stale_warned:
             self.get_logger().warning(

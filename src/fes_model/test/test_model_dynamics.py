@@ -357,3 +357,22 @@ def test_simulate_array_and_callable_agree(profile):
     # The knee extensor actually acted (the test is not trivially true).
     rest = plant.simulate(np.zeros_like(exc), traj)
     assert by_array['knee_angle_rad'][-1] < rest['knee_angle_rad'][-1] - 0.05
+
+
+def test_carry_point_with_shank(profile):
+    from fes_model.dynamics import carry_point_with_shank
+    ref = np.array([0.3, 0.0, 0.5, 0.0])
+    point = np.array([0.05, -0.85])
+    assert np.allclose(carry_point_with_shank(profile, point, ref, ref), point, atol=1e-15)
+    now = np.array([0.1, 0.0, 0.9, 0.0])
+    moved = carry_point_with_shank(profile, point, ref, now)
+    l_t = profile.thigh.length_m
+
+    def knee(x):
+        return l_t * np.array([math.sin(x[0]), -math.cos(x[0])])
+
+    # Rigidly attached to the shank: same distance to the knee, rotated by the shank rotation.
+    assert np.linalg.norm(moved - knee(now)) == pytest.approx(np.linalg.norm(point - knee(ref)))
+    a_ref = math.atan2(*(point - knee(ref))[::-1])
+    a_now = math.atan2(*(moved - knee(now))[::-1])
+    assert (a_now - a_ref) == pytest.approx((now[0] - now[2]) - (ref[0] - ref[2]))
