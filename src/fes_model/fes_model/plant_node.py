@@ -60,6 +60,7 @@ from fes_msgs.msg import GaitReference, LegState, MuscleExcitation, StimulationC
 from fes_msgs.srv import ResetLeg
 from fes_tools import qos, topics
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
+from rclpy._rclpy_pybind11 import RCLError
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
@@ -385,6 +386,8 @@ class PlantNode(Node):
         self._publish(w)
 
     def _publish(self, w):
+        if not self.context.ok():
+            return  # shutting down (SIGINT): nothing to publish to
         out = self.plant.outputs(w)
         if self._clock_pub is not None:
             clock = Clock()
@@ -436,6 +439,10 @@ def main(args=None):
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except RCLError:
+        # A publish racing the SIGINT shutdown of the context is a normal end, anything else not.
+        if node is not None and node.context.ok():
+            raise
     except (ProfileError, ValueError, ParameterException) as exc:
         print(f'plant: {exc}', flush=True)
         code = 2
