@@ -105,6 +105,19 @@ class _CasadiOps:
         return ca.vertcat(*items)
 
 
+class _SmoothCasadiOps(_CasadiOps):
+    """CasADi operations with max/min replaced by smooth approximations (width ``eps``)."""
+
+    def __init__(self, eps):
+        self.eps = float(eps)
+
+    def fmax(self, a, b):
+        return 0.5 * (a + b + ca.sqrt((a - b) ** 2 + self.eps ** 2))
+
+    def fmin(self, a, b):
+        return 0.5 * (a + b - ca.sqrt((a - b) ** 2 + self.eps ** 2))
+
+
 def _passive(ops, pj, angle, velocity):
     # Terms with a zero coefficient are left out (fewer exponentials in compiled code).
     tau = pj.c5_nm + pj.c6_nm_per_rad * angle - pj.damping_nm_s_per_rad * velocity
@@ -264,10 +277,24 @@ class LegModel:
         ``['x', 'a', 'w'] -> ['tau_active', 'tau_passive', 'tau_net', 'muscle_torque']``.
     delay_s, pole_hz : numpy.ndarray
         Per muscle transport delay (s) and activation pole frequency (Hz).
+
+    Parameters
+    ----------
+    profile : SubjectProfile
+        The subject.
+    smoothing : float
+        0 (default): the exact model with its kinks (torque-angle clipped at 0, torque-velocity
+        clipped to [0, max_factor]). > 0: those max/min are replaced by smooth approximations
+        ``(a + b +- sqrt((a - b)^2 + smoothing^2)) / 2`` in every CasADi function of this
+        instance (for gradient-based optimizers; error at most smoothing / 2 in the factor).
+        The NumPy path and the plant of a default model stay exact.
     """
 
-    def __init__(self, profile):
+    def __init__(self, profile, smoothing=0.0):
         """Build the symbolic functions of ``profile``."""
+        if not (math.isfinite(smoothing) and smoothing >= 0.0):
+            raise ValueError(f'smoothing must be finite and >= 0, got {smoothing}')
+        self.smoothing = float(smoothing)
         self.profile = profile
         self.delay_s = np.array([m.delay_s for m in profile.muscles])
         self.pole_hz = np.array([m.pole_hz for m in profile.muscles])
@@ -275,7 +302,8 @@ class LegModel:
         x = ca.SX.sym('x', NX_MECH)
         a = ca.SX.sym('a', NUM_MUSCLES)
         w = ca.SX.sym('w', NW)
-        terms = model_terms(profile, x, a, w, _CasadiOps)
+        ops = _SmoothCasadiOps(smoothing) if smoothing > 0.0 else _CasadiOps
+        terms = model_terms(profile, x, a, w, ops)
         self.f_mech = ca.Function('f_mech', [x, a, w], [terms['xdot']],
                                   ['x', 'a', 'w'], ['xdot'])
         self.torques = ca.Function(

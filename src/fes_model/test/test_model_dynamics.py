@@ -376,3 +376,29 @@ def test_carry_point_with_shank(profile):
     a_ref = math.atan2(*(point - knee(ref))[::-1])
     a_now = math.atan2(*(moved - knee(now))[::-1])
     assert (a_now - a_ref) == pytest.approx((now[0] - now[2]) - (ref[0] - ref[2]))
+
+
+def test_smoothed_model_is_close_and_smooth(profile, model):
+    import casadi as ca
+    smooth = LegModel(profile, smoothing=1e-3)
+    rng = np.random.default_rng(RNG_SEED + 9)
+    for x, a, w in _random_inputs(rng, 50):
+        exact = np.array(model.f_mech(x, a, w)).ravel()
+        approx = np.array(smooth.f_mech(x, a, w)).ravel()
+        # Factor error <= eps / 2 on each muscle torque, through the inverse mass matrix.
+        assert np.allclose(approx, exact, atol=0.5)
+    # At the torque-angle kink of the knee extensor (F = 0 near -0.085 rad) the exact
+    # derivative jumps while the smoothed one is continuous.
+    xs = ca.SX.sym('x', 4)
+    a_knee = np.array([0, 0, 0, 1.0])
+    kink = 0.5 * (1.495 - math.sqrt(1.495 ** 2 + 4 * 0.660 * 0.133)) / 0.660
+    jac = ca.Function('j', [xs], [ca.jacobian(smooth.f_mech(xs, a_knee, np.zeros(8)), xs)])
+    left = np.array(jac([0, 0, kink - 1e-7, 0]))[3, 2]
+    right = np.array(jac([0, 0, kink + 1e-7, 0]))[3, 2]
+    assert abs(left - right) < 1e-3 * max(1.0, abs(left))
+    jac_exact = ca.Function('je', [xs], [ca.jacobian(model.f_mech(xs, a_knee, np.zeros(8)), xs)])
+    jump = (np.array(jac_exact([0, 0, kink - 1e-7, 0]))[3, 2]
+            - np.array(jac_exact([0, 0, kink + 1e-7, 0]))[3, 2])
+    assert abs(jump) > 100.0
+    with pytest.raises(ValueError, match='smoothing'):
+        LegModel(profile, smoothing=-1.0)
