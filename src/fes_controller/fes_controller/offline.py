@@ -186,8 +186,8 @@ def solve_whole_trial(profile, trajectory, duration_s=None, plant_profile=None,
     total = trajectory.duration_s if duration_s is None else float(duration_s)
     n = int(math.floor(total / h + 1e-9))
     model = PredictionModel.from_leg_model(leg, s.model, h, s.substeps)
-    whole = replace(s, horizon_steps=n, solver='ipopt', ipopt_max_iter=max(s.ipopt_max_iter,
-                                                                            1000))
+    whole = replace(s, horizon_steps=n, solver='ipopt',
+                    ipopt_max_iter=max(s.ipopt_max_iter, 1000))
     solver = IpoptSolver(model, whole)
     times = t0 + h * np.arange(n + 1)
     w = _interp_w(trajectory, times)

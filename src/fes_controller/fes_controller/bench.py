@@ -1,0 +1,112 @@
+"""Benchmarks of fes_controller (``make bench`` calls :func:`run_benchmarks`).
+
+Solve times per control step of the fast path (real-time iteration) and of IPOPT on the same
+problems (those met by the fast controller in its closed loop on the real gait, so both solve
+exactly the same horizon problems with the same warm start), for the full (12-state) and the
+reduced (4-state) model, horizon 25 x 20 ms; closed-loop tracking of both subjects; the MPC's
+closed-loop cost over the whole-trial optimum's (able-bodied, same cost and model).
+"""
+
+import argparse
+import json
+import time
+
+import numpy as np
+
+from fes_model.dynamics import LegModel
+from fes_model.profile import load_profile
+
+from .controller import MpcController
+from .ocp import IpoptSolver, MpcSettings
+from .offline import run_closed_loop, solve_whole_trial
+
+
+class _Capture:
+    """Solver wrapper recording every problem and warm start it is given."""
+
+    def __init__(self, inner):
+        self.inner = inner
+        self.problems = []
+
+    def solve(self, data, u_guess, x_guess=None, cold=False):
+        self.problems.append((data, np.array(u_guess), None if x_guess is None
+                              else np.array(x_guess), cold))
+        return self.inner.solve(data, u_guess, x_guess, cold)
+
+
+def _percentiles_ms(times_s):
+    arr = np.asarray(times_s, dtype=float) * 1e3
+    return float(np.median(arr)), float(np.percentile(arr, 99))
+
+
+def _loop(subject, kind, trajectory, duration_s):
+    ctrl = MpcController(LegModel(load_profile(subject)), MpcSettings(model=kind))
+    capture = _Capture(ctrl.solver)
+    ctrl.solver = capture
+    run = run_closed_loop(subject, None, trajectory, duration_s=duration_s, controller=ctrl)
+    return run, capture, ctrl
+
+
+def _ipopt_times(ctrl, capture, count):
+    """IPOPT solve times on ``count`` of the captured problems (evenly spread, warm)."""
+    solver = IpoptSolver(ctrl.prediction, MpcSettings(model=ctrl.settings.model,
+                                                      solver='ipopt'))
+    warm = [p for p in capture.problems if not p[3]]
+    idx = np.unique(np.linspace(0, len(warm) - 1, count).astype(int))
+    times = []
+    for i in idx:
+        data, guess, x_guess, _ = warm[i]
+        times.append(solver.solve(data, guess, x_guess).solve_time_s)
+    return times
+
+
+def run_benchmarks(quick=False):
+    """Run the benchmarks; returns {figure: {'value': float, 'unit': str}}."""
+    from fes_tools.gait_data import load_reference_gait
+
+    gait = load_reference_gait()
+    duration = 1.2 if quick else gait.duration_s - 0.02
+    n_ipopt = 6 if quick else 30
+    out = {}
+    able, cap_full, ctrl_full = _loop('able_bodied', 'full', gait, duration)
+    warm_fast = [t for t, s in zip(able['solve_time_s'], cap_full.problems) if not s[3]]
+    p50, p99 = _percentiles_ms(warm_fast)
+    out['mpc_fast_full_p50_ms'] = {'value': p50, 'unit': 'ms'}
+    out['mpc_fast_full_p99_ms'] = {'value': p99, 'unit': 'ms'}
+    p50, p99 = _percentiles_ms(_ipopt_times(ctrl_full, cap_full, n_ipopt))
+    out['mpc_ipopt_full_p50_ms'] = {'value': p50, 'unit': 'ms'}
+    out['mpc_ipopt_full_p99_ms'] = {'value': p99, 'unit': 'ms'}
+    red, cap_red, ctrl_red = _loop('able_bodied', 'reduced', gait, duration)
+    warm_red = [t for t, s in zip(red['solve_time_s'], cap_red.problems) if not s[3]]
+    out['mpc_fast_reduced_p99_ms'] = {'value': _percentiles_ms(warm_red)[1], 'unit': 'ms'}
+    out['mpc_ipopt_reduced_p99_ms'] = {
+        'value': _percentiles_ms(_ipopt_times(ctrl_red, cap_red, n_ipopt))[1], 'unit': 'ms'}
+    whole = solve_whole_trial('able_bodied', gait, duration_s=duration)
+    out['mpc_cost_ratio_to_whole_trial'] = {
+        'value': float(able['metrics']['cost_total'] / whole['objective']), 'unit': 'ratio'}
+    out['able_bodied_rms_hip_deg'] = {'value': able['metrics']['rms_hip_deg'], 'unit': 'deg'}
+    out['able_bodied_rms_knee_deg'] = {'value': able['metrics']['rms_knee_deg'],
+                                       'unit': 'deg'}
+    para = run_closed_loop('paraplegic_t10', 'paraplegic_t10', gait, duration_s=duration)
+    out['paraplegic_t10_rms_hip_deg'] = {'value': para['metrics']['rms_hip_deg'],
+                                         'unit': 'deg'}
+    out['paraplegic_t10_rms_knee_deg'] = {'value': para['metrics']['rms_knee_deg'],
+                                          'unit': 'deg'}
+    out['offline_loop_realtime_factor'] = {'value': float(able['realtime_factor']),
+                                           'unit': 'x real time'}
+    return out
+
+
+def main(argv=None):
+    """Print the benchmark figures as JSON (``--quick`` for a short run)."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument('--quick', action='store_true', help='short run (one gait cycle)')
+    args = parser.parse_args(argv)
+    start = time.perf_counter()
+    figures = run_benchmarks(quick=args.quick)
+    print(json.dumps(figures, indent=2))
+    print(f'# {time.perf_counter() - start:.1f} s')
+
+
+if __name__ == '__main__':
+    main()

@@ -1,0 +1,158 @@
+"""Run-time controller: failure fallback, stale-state zero, metrics, verdict, box QP."""
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from fes_controller.boxqp import solve_box_qp
+from fes_controller.controller import (MpcController, STATUS_OK, STATUS_SOLVER_FAILED_REUSED,
+                                       STATUS_SOLVER_FAILED_ZERO, STATUS_STALE_STATE)
+from fes_controller.metrics import compute_metrics, feasibility_verdict, FEASIBILITY_RULE
+from fes_controller.ocp import MpcSettings, SolveResult
+
+
+class FailingSolver:
+    """Wraps a solver; fails (by status or by raising) on the calls listed."""
+
+    def __init__(self, inner, fail_calls, mode='status'):
+        self.inner = inner
+        self.fail_calls = set(fail_calls)
+        self.mode = mode
+        self.calls = 0
+
+    def solve(self, data, u_guess, x_guess=None, cold=False):
+        self.calls += 1
+        if self.calls in self.fail_calls:
+            if self.mode == 'raise':
+                raise RuntimeError('injected solver crash')
+            return SolveResult(False, 'injected failure', 1, 0.0,
+                               np.full_like(u_guess, np.nan), np.zeros((0, 0)))
+        return self.inner.solve(data, u_guess, x_guess, cold)
+
+
+def _inputs(n, k):
+    w = np.zeros((n + 1, 8))
+    t = 0.02 * (k + np.arange(n + 1))
+    ref = np.column_stack([0.3 * np.sin(2 * np.pi * t / 1.2), 0.6 + 0.3 * np.cos(t * 5)])
+    return w, ref
+
+
+@pytest.mark.parametrize('mode', ['status', 'raise'])
+def test_failed_solves_reuse_the_shifted_plan_then_command_zero(standin_model, mode):
+    settings = MpcSettings(model='full', horizon_steps=10, max_consecutive_failures=3)
+    ctrl = MpcController(standin_model, settings)
+    ctrl.solver = FailingSolver(ctrl.solver, fail_calls={3, 4, 5, 6}, mode=mode)
+    x = np.array([0.1, 0.0, 0.5, 0.0])
+    steps = []
+    for k in range(8):
+        w, ref = _inputs(10, k)
+        steps.append(ctrl.step(x, w, ref[1:], (0.4, 0.9)))
+        if k == 1:
+            plan_after_ok = ctrl.plan.copy()
+    assert [s.status for s in steps] == [
+        STATUS_OK, STATUS_OK, STATUS_SOLVER_FAILED_REUSED, STATUS_SOLVER_FAILED_REUSED,
+        STATUS_SOLVER_FAILED_ZERO, STATUS_SOLVER_FAILED_ZERO, STATUS_OK, STATUS_OK]
+    assert [s.consecutive_failures for s in steps] == [0, 0, 1, 2, 3, 4, 0, 0]
+    # The first failure commands what the last good plan had for now (its shifted row 0).
+    np.testing.assert_array_equal(steps[2].excitation, plan_after_ok[0])
+    np.testing.assert_array_equal(steps[3].excitation, plan_after_ok[1])
+    assert np.all(steps[4].excitation == 0) and np.all(steps[5].excitation == 0)
+    assert 'consecutive solver failures' in steps[4].status_text
+    assert np.any(steps[6].excitation > 0)
+    for s in steps:
+        assert np.all((s.excitation >= 0) & (s.excitation <= 1))
+
+
+def test_commands_enter_the_delay_buffer_in_order(standin_model):
+    ctrl = MpcController(standin_model, MpcSettings(horizon_steps=8))
+    assert ctrl.prediction.max_delay == 2
+    x = np.array([0.1, 0.0, 0.5, 0.0])
+    sent = []
+    for k in range(3):
+        w, ref = _inputs(8, k)
+        sent.append(ctrl.step(x, w, ref[1:], (0.4, 0.9)).excitation)
+    np.testing.assert_array_equal(ctrl.past[:, -1], sent[-1])
+    np.testing.assert_array_equal(ctrl.past[:, -2], sent[-2])
+    stale = ctrl.hold_zero(x, np.zeros(8), np.zeros(8))
+    assert stale.status == STATUS_STALE_STATE and np.all(stale.excitation == 0)
+    np.testing.assert_array_equal(ctrl.past[:, -2], sent[-1])
+    assert ctrl.cold
+
+
+def test_activation_estimate_follows_the_model_step_response(standin_model):
+    # With a constant command the open-loop estimate approaches it like the model's 2nd-order
+    # critically damped response delayed by ceil(delay / step) steps.
+    ctrl = MpcController(standin_model, MpcSettings(horizon_steps=5))
+    w = np.zeros(8)
+    x = np.zeros(4)
+    for _ in range(60):
+        ctrl._advance(x, w, w, np.full(4, 0.4))
+    np.testing.assert_allclose(ctrl.activation_state[0::2], 0.4, atol=1e-3)
+    om = 2 * np.pi * 2.0
+    ctrl.reset()
+    for _ in range(5):
+        ctrl._advance(x, w, w, np.full(4, 1.0))
+    t = 0.02 * (5 - 2)
+    expected = 1 - np.exp(-om * t) * (1 + om * t)
+    np.testing.assert_allclose(ctrl.activation_state[0], expected, rtol=2e-3)
+
+
+def test_metrics_known_answers():
+    t = np.arange(0, 2.0, 0.01)
+    hip_des = 0.4 * np.sin(2 * np.pi * t)
+    knee_des = 0.5 + 0.5 * np.sin(2 * np.pi * t)
+    hip = hip_des - np.radians(2.0)
+    knee = knee_des + np.radians(3.0) * np.sign(np.sin(4 * np.pi * t) + 1e-9)
+    exc = np.zeros((t.size, 4))
+    exc[t < 0.5, 0] = 1.0
+    exc[:, 3] = 0.2
+    m = compute_metrics(t, hip_des, hip, knee_des, knee, exc, hip_max=0.4, knee_max=1.0)
+    assert m['rms_hip_deg'] == pytest.approx(2.0)
+    assert m['rms_knee_deg'] == pytest.approx(3.0)
+    assert m['max_hip_deg'] == pytest.approx(2.0)
+    assert m['saturation_fraction']['hip_flexor'] == pytest.approx(0.25)
+    assert m['saturation_fraction']['knee_extensor'] == 0.0
+    assert m['mean_excitation'] == pytest.approx((0.25 + 0.2) / 4)
+    assert m['cost_hip'] == pytest.approx(0.5 * 2.0 * (np.radians(2.0) / 0.4) ** 2)
+    assert m['cost_knee'] == pytest.approx(2.0 * np.radians(3.0) ** 2)
+    assert m['cost_excitation'] == pytest.approx(0.5 * (0.5 * 1.0 + 2.0 * 0.04))
+    verdict = feasibility_verdict(m)
+    assert verdict['feasible'] is False and 'hip_flexor saturated 25.0 %' in verdict['reason']
+    assert verdict['rule'] == FEASIBILITY_RULE
+    exc[:, 0] = 0.0
+    good = feasibility_verdict(compute_metrics(t, hip_des, hip, knee_des, knee, exc))
+    assert good['feasible'] is True
+
+
+def test_metrics_reject_bad_input_with_a_named_field():
+    t = np.arange(5) * 0.1
+    with pytest.raises(ValueError, match='knee'):
+        compute_metrics(t, t, t, t, t[:3], np.zeros((5, 4)))
+    with pytest.raises(ValueError, match='excitation'):
+        compute_metrics(t, t, t, t, t, np.zeros((5, 3)))
+    with pytest.raises(ValueError, match='NaN'):
+        compute_metrics(t, t, t * np.nan, t, t, np.zeros((5, 4)))
+
+
+def test_box_qp_matches_daqp_on_random_problems():
+    rng = np.random.default_rng(11)
+    n = 40
+    qp = ca.conic('q', 'daqp', {'h': ca.Sparsity.dense(n, n), 'a': ca.Sparsity(0, n)})
+    solved = 0
+    for trial in range(30):
+        m = rng.normal(size=(n + 5, n))
+        hess = m.T @ m + 1e-2 * np.eye(n)
+        grad = rng.normal(size=n) * 5
+        lb = -rng.uniform(0, 1, n)
+        ub = rng.uniform(0, 1, n)
+        x, ok, it, _ = solve_box_qp(hess, grad, lb, ub, max_iter=100)
+        ref = np.asarray(qp(h=hess, g=grad, lbx=lb, ubx=ub)['x']).ravel()
+        if ok:
+            solved += 1
+            np.testing.assert_allclose(x, ref, atol=1e-6)
+        assert np.all(x >= lb) and np.all(x <= ub)
+    assert solved >= 27
+    # Warm-started with the solution's own active set it ends in one iteration.
+    active = np.where(ref <= lb + 1e-12, 1, np.where(ref >= ub - 1e-12, 2, 0))
+    _, ok, it, _ = solve_box_qp(hess, grad, lb, ub, active)
+    assert ok and it == 1
