@@ -435,3 +435,59 @@ def scaled_profile(profile, *, torque_scale=1.0, segment_mass_scale=1.0, passive
 def with_source(profile, source):
     """Return the profile with a different ``source`` label."""
     return replace(profile, source=str(source))
+
+
+def write_profile(profile, path, header=''):
+    """Write ``profile`` as a YAML file that :func:`load_profile` reads back identically."""
+    text = yaml.safe_dump(profile.to_dict(), sort_keys=False, default_flow_style=False)
+    lines = [f'# {line}' for line in header.splitlines()] if header else []
+    Path(path).write_text('\n'.join(lines + [text]), encoding='utf-8')
+
+
+def main(argv=None):
+    """Command line: validate profiles, or write a scaled profile (model-mismatch tests)."""
+    import argparse
+    import sys
+
+    parser = argparse.ArgumentParser(
+        prog='python -m fes_model.profile',
+        description='Validate subject profiles or write a scaled copy for model-mismatch runs.')
+    sub = parser.add_subparsers(dest='command', required=True)
+    check = sub.add_parser('check', help='load and validate profiles, print a summary')
+    check.add_argument('profiles', nargs='+', help='names (able_bodied) or YAML paths')
+    scale = sub.add_parser('scale', help='write a scaled copy of a profile')
+    scale.add_argument('profile', help='name or YAML path of the nominal profile')
+    scale.add_argument('output', help='YAML file to write')
+    scale.add_argument('--torque-scale', type=float, default=1.0)
+    scale.add_argument('--segment-mass-scale', type=float, default=1.0)
+    scale.add_argument('--passive-scale', type=float, default=1.0)
+    scale.add_argument('--pole-scale', type=float, default=1.0)
+    scale.add_argument('--delay-offset-s', type=float, default=0.0)
+    scale.add_argument('--name', default=None)
+    args = parser.parse_args(argv)
+    try:
+        if args.command == 'check':
+            for item in args.profiles:
+                p = load_profile(item)
+                torques = ', '.join(f'{m.name} {m.max_torque_nm:g} N m' for m in p.muscles)
+                print(f'{p.name}: OK ({p.source}); {torques}')
+            return 0
+        nominal = load_profile(args.profile)
+        scaled = scaled_profile(nominal, torque_scale=args.torque_scale,
+                                segment_mass_scale=args.segment_mass_scale,
+                                passive_scale=args.passive_scale, pole_scale=args.pole_scale,
+                                delay_offset_s=args.delay_offset_s, name=args.name)
+        write_profile(scaled, args.output, header=(
+            f'Scaled from {nominal.source} by python -m fes_model.profile scale:\n'
+            f'torque x{args.torque_scale}, segment mass x{args.segment_mass_scale}, passive '
+            f'x{args.passive_scale}, pole x{args.pole_scale}, delay +{args.delay_offset_s} s'))
+        load_profile(args.output)
+        print(f'wrote {args.output} ({scaled.name})')
+        return 0
+    except ProfileError as exc:
+        print(f'error: {exc}', file=sys.stderr)
+        return 2
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

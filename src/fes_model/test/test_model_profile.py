@@ -121,3 +121,17 @@ def test_installed_and_repo_profiles_identical():
     for name in ('able_bodied', 'paraplegic_t10'):
         assert load_profile(str(repo / f'{name}.yaml')).to_dict() == \
             load_profile(name).to_dict()
+
+
+def test_command_line_check_and_scale(tmp_path, capsys):
+    from fes_model.profile import main
+    assert main(['check', 'able_bodied', 'paraplegic_t10']) == 0
+    assert 'paraplegic_t10: OK' in capsys.readouterr().out
+    out = tmp_path / 'weaker.yaml'
+    assert main(['scale', 'able_bodied', str(out), '--torque-scale', '0.7',
+                 '--name', 'weaker']) == 0
+    weaker = load_profile(str(out))
+    assert weaker.name == 'weaker'
+    assert weaker.muscles[1].max_torque_nm == pytest.approx(0.7 * 207.0)
+    assert main(['check', 'nobody']) == 2
+    assert 'unknown subject profile' in capsys.readouterr().err
