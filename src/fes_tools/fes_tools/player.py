@@ -490,9 +490,28 @@ def make_gait_player_node(params=None):
     return GaitPlayerNode()
 
 
+GAIT_PLAYER_USAGE = """usage: gait_player [--help] [--ros-args -p NAME:=VALUE ...]
+
+Publish a gait bag as fes_msgs/GaitReference with the preview window the controller needs.
+
+ROS parameters (-p NAME:=VALUE):
+  bag                     gait bag directory (default: the shipped bags/reference_gait)
+  preview_horizon_s       preview window length, s (default 0.6)
+  preview_step_s          preview sample spacing, s (default 0.02)
+  rate                    playback speed factor (default 1.0)
+  loop                    repeat the whole gait cycles (default false)
+  exit_at_end             exit 0 after one pass (default true; ignored with loop)
+  wait_for_subscribers_s  wait up to this long for a subscriber, s (default 0)
+  topic                   output topic (default /fes/gait_reference)
+"""
+
+
 def gait_main(args=None):
     """Console script ``gait_player``."""
     argv = sys.argv if args is None else args
+    if any(a in ('-h', '--help') for a in split_ros_args(argv)[0]):
+        print(GAIT_PLAYER_USAGE, end='')
+        return 0
     return _run(lambda: make_gait_player_node(), argv, 'gait_player')
 
 
