@@ -25,7 +25,7 @@ from fes_model.conventions import NUM_MUSCLES
 from fes_model.dynamics import LegModel, NX_FULL, NX_MECH, NZ_PLANT
 from fes_model.gait import NW
 
-CHUNK_SIZES = (1000, 100, 10, 1)
+CHUNK_SIZES = (1000, 100, 20, 10, 5, 1)
 
 
 def sanitize_excitation(excitation):
@@ -34,8 +34,10 @@ def sanitize_excitation(excitation):
     if u.size != NUM_MUSCLES:
         raise ValueError(f'excitation must have {NUM_MUSCLES} values (hip flexor, hip '
                          f'extensor, knee flexor, knee extensor), got {u.size}')
-    bad = ~np.isfinite(u)
-    n_bad = int(np.count_nonzero(bad & ~np.isposinf(u)))
+    finite = np.isfinite(u)
+    if finite.all():
+        return np.clip(u, 0.0, 1.0), 0
+    n_bad = int(np.count_nonzero(np.isnan(u)))
     u[np.isnan(u) | np.isneginf(u)] = 0.0
     u[np.isposinf(u)] = 1.0
     return np.clip(u, 0.0, 1.0), n_bad
@@ -196,7 +198,9 @@ class Plant:
             raise ValueError(f'w_seq must be ({NW}, {n}), got {w_seq.shape}')
         if not np.all(np.isfinite(w_seq)):
             raise ValueError('w_seq contains NaN or inf; the gait inputs must be finite')
-        u_seq = np.clip(np.nan_to_num(u_seq, nan=0.0, posinf=1.0, neginf=0.0), 0.0, 1.0)
+        if not np.isfinite(u_seq).all():
+            u_seq = np.nan_to_num(u_seq, nan=0.0, posinf=1.0, neginf=0.0)
+        u_seq = np.clip(u_seq, 0.0, 1.0)
         if n == 0:
             return np.zeros((0, NZ_PLANT))
         seq = np.concatenate([self._hist, u_seq], axis=1)
