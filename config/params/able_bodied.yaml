@@ -11,7 +11,7 @@ plant:
     input_timeout_s: 0.1               # hold a silent excitation this long, s ...
     stale_decay_time_constant_s: 0.05  # ... then decay it to zero with this time constant, s
     gait_timeout_s: 0.5                # then: fixed hip, no GRF, trunk angle held
-    grf_point: body_fixed              # CoP carried with the shank ('body_fixed') or 'world'
+    grf_point: world                   # GRF at the recorded CoP ('world') or 'body_fixed'
     fatigue: false                     # Riener-form fatigue (fitness), off by default
     initial_hip_angle_rad: 0.0
     initial_hip_velocity_rad_s: 0.0

@@ -28,11 +28,13 @@ Stale or missing input (the documented policy)
 - Gait inputs: the last sample is held for ``gait_timeout_s``; after that (and before the first
   message) the hip is fixed (no hip acceleration), no ground reaction force acts and the trunk
   keeps its last angle with zero velocity.
-- Ground reaction force: with ``grf_point: body_fixed`` (default) the recorded centre of
-  pressure is taken as a point of the shank-foot in the reference posture of the same sample
-  (desired hip and knee angles) and carried with the shank into the current posture, so the
-  force keeps acting on the foot when the leg deviates; ``world`` applies it at the recorded
-  point as is (what a model-based controller predicts with).
+- Ground reaction force: with ``grf_point: world`` (default) the measured force acts at the
+  recorded centre of pressure as is (the paper's measured force distribution; its moment about
+  the hip is the recorded one whatever the leg does, and it is what the controller's model
+  predicts with). ``body_fixed`` takes that point as a point of the shank-foot in the
+  reference posture of the same sample (desired hip and knee angles) and carries it with the
+  shank into the current posture: the force then follows the foot, which makes stance unstable
+  (inverted-pendulum feedback) as soon as the leg deviates from the reference.
 - A simulation that blows up (non-finite state) is logged and the plant is reset to the
   initial state; the node never crashes on input.
 
@@ -75,7 +77,7 @@ from fes_model.profile import ProfileError, load_profile
 from fes_model.recruitment import excitation_from_stimulation
 
 INPUT_MODES = ('excitation', 'stimulation')
-GRF_POINTS = ('body_fixed', 'world')
+GRF_POINTS = ('world', 'body_fixed')
 
 
 def _float_descriptor(description, lo, hi, read_only=False):
@@ -188,10 +190,11 @@ class PlantNode(Node):
                 'Simulation time advanced per command in lock-step mode, s', 0.001, 1.0,
                 True)).value
         self._grf_point = self.declare_parameter(
-            'grf_point', 'body_fixed', ParameterDescriptor(
-                description="Where the measured GRF acts: 'body_fixed' (the centre of pressure "
-                            'of the reference posture carried with the shank-foot into the '
-                            "current posture) or 'world' (the recorded point as is)",
+            'grf_point', 'world', ParameterDescriptor(
+                description="Where the measured GRF acts: 'world' (the recorded centre of "
+                            "pressure as is, as the paper and the controller's model do) or "
+                            "'body_fixed' (that point carried with the shank-foot from the "
+                            'reference posture into the current one)',
                 read_only=True)).value
         self._hold_until_start = self.declare_parameter(
             'hold_until_start', True, ParameterDescriptor(
