@@ -83,7 +83,7 @@ class MpcController:
         self.cold = True
 
     def model_state(self, x_mech):
-        """Initial state of the prediction: measured mechanics (+ estimated activations)."""
+        """Return the prediction's initial state: measured mechanics (+ estimated activations)."""
         x_mech = np.asarray(x_mech, dtype=float).reshape(-1)
         if self.settings.model == 'full':
             return np.concatenate([x_mech, self.activation_state])

@@ -3,9 +3,12 @@
 Subscribes to the leg state and the gait reference (with its preview window), publishes
 MuscleExcitation at ``control_rate_hz`` (COMMAND_QOS) and ControllerDiagnostics. The solve
 runs in a worker thread, so the executor keeps receiving messages while it runs; the timer
-only hands the newest inputs to the worker. A leg state older than ``state_timeout_s`` stops
-commanding (zero excitation, STATUS_STALE_STATE). The excitation is stamped with the stamp of
-the leg state it was computed from (end-to-end latency can be measured downstream).
+only wakes the worker, which takes the newest inputs. The executor is single-threaded: it
+sleeps in rcl_wait (GIL released) between messages; with rclpy's MultiThreadedExecutor the
+solve competed for the GIL with the executor's spinning and the rate fell to 10-15 Hz. A leg
+state older than ``state_timeout_s`` stops commanding (zero excitation, STATUS_STALE_STATE).
+The excitation is stamped with the stamp of the leg state it was computed from (end-to-end
+latency can be measured downstream).
 """
 
 import threading
@@ -18,7 +21,7 @@ from fes_tools import qos, topics
 import numpy as np
 import rclpy
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
-from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 SetParametersResult)
@@ -256,7 +259,7 @@ def main(args=None):
     node = None
     try:
         node = ControllerNode()
-        executor = MultiThreadedExecutor(num_threads=2)
+        executor = SingleThreadedExecutor()
         executor.add_node(node)
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):

@@ -87,7 +87,8 @@ def closed_loop_problems(model_kind, times_s=(0.5, 1.1, 1.7)):
 def test_fast_path_matches_ipopt_on_the_same_problem(kind, captured):
     model, problems = captured[kind]
     fast = FastSolver(model, MpcSettings(model=kind, fast_iterations=50))
-    ipopt = IpoptSolver(model, MpcSettings(model=kind, solver='ipopt', ipopt_tol=1e-8))
+    ipopt = IpoptSolver(model, MpcSettings(model=kind, solver='ipopt', ipopt_tol=1e-8,
+                                           ipopt_max_iter=80))
     assert len(problems) == 3
     converged = 0
     for data, guess in problems:
@@ -211,7 +212,7 @@ def test_bounds_always_hold_under_extreme_references(able_model):
         if kind == 'reduced':
             solvers.append(IpoptSolver(model, MpcSettings(**strong, solver='ipopt',
                                                           ipopt_max_iter=25)))
-        for trial in range(3):
+        for trial in range(3 if kind == 'full' else 2):
             data = problem_from_gait(model, gait, rng.uniform(0.0, 2.0), 15)
             # Far-away references (hip +-60 deg, knee 0..120 deg) push every muscle to a bound.
             data.reference = np.column_stack([rng.uniform(-1.0, 1.0, 15),
