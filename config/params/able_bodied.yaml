@@ -20,6 +20,7 @@ plant:
     publish_clock: false               # publish /clock (sim-time mode)
     real_time_factor: 1.0              # simulated s per wall s of the tick timer
     hold_until_start: true             # leg held after start/reset until gait or command
+    catch_up: true                     # keep pace with the wall clock after late ticks
     lock_step: false                   # advance lock_step_period_s per command instead
     lock_step_period_s: 0.02           # s
 

@@ -469,3 +469,49 @@ class StaleInputPolicy:
         if math.isinf(age):
             return np.zeros(NUM_MUSCLES)
         return self._u * math.exp(-(age - self.timeout_s) / self.decay_time_constant_s)
+
+
+class RealTimePacer:
+    """Keep a ticked simulation in step with a wall clock (catch up after late ticks).
+
+    Each tick normally advances ``period_s``. When the simulation has fallen more than two
+    periods behind ``real_time_factor`` x the wall time elapsed since :meth:`restart`, the tick
+    advances by the whole lag instead (at most ``max_catch_up_s``); a larger lag is dropped
+    (the origin is moved) and reported, so the simulation never races to catch up seconds.
+
+    Parameters
+    ----------
+    period_s : float
+        Nominal simulation time per tick, s.
+    real_time_factor : float
+        Simulated seconds per wall second.
+    max_catch_up_s : float
+        Longest single catch-up step, s.
+    """
+
+    def __init__(self, period_s, real_time_factor=1.0, max_catch_up_s=0.1):
+        """Create a pacer without an origin (the first tick sets it)."""
+        self.period_s = float(period_s)
+        self.real_time_factor = float(real_time_factor)
+        self.max_catch_up_s = float(max_catch_up_s)
+        self.restart()
+
+    def restart(self):
+        """Forget the origin (after a hold or a reset)."""
+        self._origin = None
+
+    def duration(self, wall_s, sim_s):
+        """Return ``(simulation time to advance this tick, lag dropped in s or 0)``."""
+        if self._origin is None:
+            self._origin = (float(wall_s), float(sim_s))
+        # Simulation time the tick should reach: where the wall clock is, plus one period.
+        target = self._origin[1] + (wall_s - self._origin[0]) * self.real_time_factor
+        behind = target - sim_s + self.period_s
+        if behind <= 2.0 * self.period_s:
+            return self.period_s, 0.0
+        if behind <= self.max_catch_up_s:
+            return behind, 0.0
+        # Too far behind: take one period and move the origin so the lag is forgotten.
+        dropped = behind - self.period_s
+        self._origin = (float(wall_s), float(sim_s))
+        return self.period_s, dropped

@@ -38,8 +38,11 @@ Stale or missing input (the documented policy)
 - A simulation that blows up (non-finite state) is logged and the plant is reset to the
   initial state; the node never crashes on input.
 
-Each timer tick advances the plant by exactly ``1 / publish_rate_hz`` of simulation time, so
-the node is deterministic for the same sequence of inputs per tick.
+Each timer tick advances the plant by ``1 / publish_rate_hz`` of simulation time. With
+``catch_up`` (default) a tick that comes late (loaded machine) advances by the lag instead, at
+most 0.1 s (a longer lag is dropped and logged), so the simulated person keeps pace with the
+wall-clock gait player and controller; set ``catch_up: false`` for exactly one period per tick
+(deterministic for the same sequence of inputs per tick), or use lock-step mode.
 
 Hold until start (``hold_until_start``, default true): after start-up and after every reset
 the leg is held still (published, not integrated, simulation time stopped) until the trial
@@ -55,6 +58,7 @@ simulation time, which is also published on ``/clock``.
 """
 
 import math
+import time
 
 import numpy as np
 import rclpy
@@ -72,7 +76,7 @@ from sensor_msgs.msg import JointState
 from fes_model.conventions import JOINT_NAMES, NUM_MUSCLES
 from fes_model.dynamics import carry_point_with_shank
 from fes_model.gait import NW
-from fes_model.plant import Plant, StaleInputPolicy
+from fes_model.plant import Plant, RealTimePacer, StaleInputPolicy
 from fes_model.profile import ProfileError, load_profile
 from fes_model.recruitment import excitation_from_stimulation
 
@@ -201,6 +205,11 @@ class PlantNode(Node):
                 description='After start-up and after every reset, hold the leg still (not '
                             'integrated, still published) until the trial starts: the first '
                             'gait input or the first non-zero command', read_only=True)).value
+        self._catch_up = self.declare_parameter(
+            'catch_up', True, ParameterDescriptor(
+                description='Real-time mode: after late ticks advance by the lag (at most '
+                            '0.1 s) so the simulation keeps pace with the wall clock',
+                read_only=True)).value
         rtf = self.declare_parameter(
             'real_time_factor', 1.0, _float_descriptor(
                 'Simulated seconds per wall second of the tick timer', 0.01, 100.0,
@@ -216,6 +225,7 @@ class PlantNode(Node):
         self.plant = Plant(self.profile, physics_rate_hz=physics_rate, fatigue=fatigue)
         self._period_s = 1.0 / publish_rate
         self._policy = StaleInputPolicy(timeout, decay)
+        self._pacer = RealTimePacer(self._period_s, rtf)
         self._w = np.zeros(NW)
         self._w_ref_x = np.zeros(4)
         self._w_time_s = None
@@ -342,6 +352,7 @@ class PlantNode(Node):
         self._policy.clear()
         self._held = self._hold_until_start
         self._pending_reset = (hip, hip_vel, knee, knee_vel) if self._held else None
+        self._pacer.restart()
 
     def _on_reset(self, request, response):
         values = (request.hip_angle_rad, request.hip_velocity_rad_s, request.knee_angle_rad,
@@ -368,7 +379,16 @@ class PlantNode(Node):
             if not self._received_command:
                 self._publish(self._current_w())
             return
-        self._advance(self._period_s)
+        duration = self._period_s
+        if self._held:
+            self._pacer.restart()
+        elif self._catch_up:
+            duration, dropped = self._pacer.duration(time.monotonic(), self.plant.time_s)
+            if dropped > 0.0:
+                self.get_logger().warning(
+                    f'plant fell {dropped:.3f} s behind the wall clock (machine overloaded); '
+                    'that lag is dropped', throttle_duration_sec=1.0)
+        self._advance(duration)
 
     def _advance(self, duration_s):
         if self._held:

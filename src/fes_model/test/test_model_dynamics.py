@@ -402,3 +402,29 @@ def test_smoothed_model_is_close_and_smooth(profile, model):
     assert abs(jump) > 100.0
     with pytest.raises(ValueError, match='smoothing'):
         LegModel(profile, smoothing=-1.0)
+
+
+def test_real_time_pacer_catches_up_and_drops_large_lags():
+    from fes_model.plant import RealTimePacer
+    pacer = RealTimePacer(0.005, 1.0, max_catch_up_s=0.1)
+    sim = 0.0
+    wall = 100.0
+    for _ in range(10):  # on time: one period per tick
+        step, dropped = pacer.duration(wall, sim)
+        assert step == 0.005 and dropped == 0.0
+        sim += step
+        wall += 0.005
+    wall += 0.03  # a late tick: 30 ms more wall time passed
+    step, dropped = pacer.duration(wall, sim)
+    assert step == pytest.approx(0.035) and dropped == 0.0
+    sim += step
+    wall += 1.0  # a stall of a second: not replayed
+    step, dropped = pacer.duration(wall, sim)
+    assert step == 0.005 and dropped == pytest.approx(1.0, abs=0.01)
+    sim += step
+    wall += 0.005
+    assert pacer.duration(wall, sim) == (0.005, 0.0)
+    # Slowed down (real_time_factor 0.25): ticks every 20 ms of wall time are on time.
+    slow = RealTimePacer(0.005, 0.25)
+    assert slow.duration(0.0, 0.0) == (0.005, 0.0)
+    assert slow.duration(0.02, 0.005) == (0.005, 0.0)
