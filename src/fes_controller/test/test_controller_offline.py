@@ -1,0 +1,55 @@
+"""Offline closed loop on the real real_gait and the whole-trial optimum (same cost)."""
+
+from fes_model.profile import load_profile, scaled_profile
+import numpy as np
+import pytest
+
+from fes_controller.controller import STATUS_OK
+from fes_controller.offline import run_closed_loop, solve_whole_trial
+
+
+@pytest.fixture(scope='module')
+def real_gait():
+    from fes_tools.gait_data import load_reference_gait
+    return load_reference_gait()
+
+
+@pytest.fixture(scope='module')
+def able_loop(real_gait):
+    return run_closed_loop('able_bodied', 'able_bodied', real_gait, duration_s=1.2)
+
+
+def test_able_bodied_tracks_the_real_gait_with_low_excitation(real_gait, able_loop):
+    m = able_loop['metrics']
+    assert np.all(able_loop['status'] == STATUS_OK)
+    assert m['rms_hip_deg'] < 5.0 and m['rms_knee_deg'] < 8.0
+    assert m['mean_excitation'] < 0.2
+    assert all(v == 0.0 for v in m['saturation_fraction'].values())
+    exc = able_loop['excitation']
+    assert exc.shape == (60, 4) and np.all((exc >= 0) & (exc <= 1))
+    # Without stimulation the same leg does not follow the real_gait: the controller does the work.
+    lazy = run_closed_loop('able_bodied', 'able_bodied', real_gait, duration_s=1.2, lambda2=1e3)
+    assert lazy['metrics']['mean_excitation'] < 0.2 * m['mean_excitation']
+    assert lazy['metrics']['rms_knee_deg'] > 1.5 * m['rms_knee_deg']
+
+
+def test_whole_trial_optimum_is_no_worse_than_the_mpc(real_gait, able_loop):
+    whole = solve_whole_trial('able_bodied', real_gait, duration_s=0.6)
+    assert whole['success'], whole['return_status']
+    mpc = run_closed_loop('able_bodied', 'able_bodied', real_gait, duration_s=0.6)
+    # Same cost, same model: knowing the whole trial can only help (5 % for discretisation:
+    # the MPC's cost is measured on the 1 kHz plant, the optimum's on its prediction).
+    assert whole['objective'] <= 1.05 * mpc['metrics']['cost_total']
+    assert whole['excitation'].shape == (30, 4)
+
+
+def test_model_mismatch_runs_and_degrades_tracking(real_gait, able_loop):
+    weak = scaled_profile(load_profile('able_bodied'), torque_scale=0.5)
+    run = run_closed_loop(weak, 'able_bodied', real_gait, duration_s=1.2)
+    assert np.all((run['excitation'] >= 0) & (run['excitation'] <= 1))
+    assert run['metrics']['cost_total'] > able_loop['metrics']['cost_total']
+
+
+def test_unknown_option_is_named(real_gait):
+    with pytest.raises(TypeError, match='horizon'):
+        run_closed_loop('able_bodied', 'able_bodied', real_gait, horizon=10)
