@@ -52,7 +52,10 @@ stimulator_bridge:
     max_pulse_width_us: [500.0, 500.0, 500.0, 500.0]
     max_current_ma: [90.0, 90.0, 90.0, 90.0]
     max_pulse_width_rate_us_per_s: [5000.0, 5000.0, 5000.0, 5000.0]   # 100 us per 20 ms step
-    max_current_rate_ma_per_s: [2000.0, 2000.0, 2000.0, 2000.0]       # 40 mA per 20 ms step
+    # Pulse-width modulation at fixed current: the current may reach its calibrated value within
+    # one 20 ms step when a channel starts (a 40 mA/step ramp made the first pulses of every
+    # burst sub-threshold); the modulated pulse width stays limited to 100 us per step.
+    max_current_rate_ma_per_s: [5000.0, 5000.0, 5000.0, 5000.0]       # 100 mA per 20 ms step
     deadman_timeout_s: 0.04            # two 20 ms control periods
     frequency_hz: 0.0                  # 0 = calibration frequency of the subject (33 Hz)
     pulse_modes: [single, single, single, single]
