@@ -3,11 +3,13 @@
 Solve times per control step of the fast path (real-time iteration) and of IPOPT on the same
 problems (those met by the fast controller in its closed loop on the real gait, so both solve
 exactly the same horizon problems with the same warm start), for the full (12-state) and the
-reduced (4-state) model, horizon 25 x 20 ms; closed-loop tracking of both subjects; the MPC's
+reduced (4-state) model (on the same problems from the mechanical state), horizon 25 x 20 ms;
+closed-loop tracking of both subjects; the MPC's
 closed-loop cost over the whole-trial optimum's (able-bodied, same cost and model).
 """
 
 import argparse
+from dataclasses import replace
 import json
 import time
 
@@ -17,7 +19,7 @@ from fes_model.dynamics import LegModel
 from fes_model.profile import load_profile
 
 from .controller import MpcController
-from .ocp import IpoptSolver, MpcSettings
+from .ocp import FastSolver, IpoptSolver, MpcSettings, PredictionModel
 from .offline import run_closed_loop, solve_whole_trial
 
 
@@ -47,17 +49,18 @@ def _loop(subject, kind, trajectory, duration_s):
     return run, capture, ctrl
 
 
-def _ipopt_times(ctrl, capture, count):
-    """IPOPT solve times on ``count`` of the captured problems (evenly spread, warm)."""
-    solver = IpoptSolver(ctrl.prediction, MpcSettings(model=ctrl.settings.model,
-                                                      solver='ipopt'))
-    warm = [p for p in capture.problems if not p[3]]
-    idx = np.unique(np.linspace(0, len(warm) - 1, count).astype(int))
-    times = []
-    for i in idx:
-        data, guess, x_guess, _ = warm[i]
-        times.append(solver.solve(data, guess, x_guess).solve_time_s)
-    return times
+def _reduced(problems):
+    """Return the same problems for the 4-state model (from the mechanical state alone)."""
+    return [(replace(data, x0=data.x0[:4]), guess, None if x_guess is None else
+             x_guess[:, :4], cold) for data, guess, x_guess, cold in problems]
+
+
+def _solve_times(solver, problems, count=None):
+    """Solve times (s) of ``solver`` on warm-started problems (``count`` evenly spread)."""
+    warm = [p for p in problems if not p[3]]
+    idx = np.arange(len(warm)) if count is None else np.unique(
+        np.linspace(0, len(warm) - 1, count).astype(int))
+    return [solver.solve(warm[i][0], warm[i][1], warm[i][2]).solve_time_s for i in idx]
 
 
 def run_benchmarks(quick=False):
@@ -73,14 +76,21 @@ def run_benchmarks(quick=False):
     p50, p99 = _percentiles_ms(warm_fast)
     out['mpc_fast_full_p50_ms'] = {'value': p50, 'unit': 'ms'}
     out['mpc_fast_full_p99_ms'] = {'value': p99, 'unit': 'ms'}
-    p50, p99 = _percentiles_ms(_ipopt_times(ctrl_full, cap_full, n_ipopt))
+    ipopt_full = IpoptSolver(ctrl_full.prediction, MpcSettings(solver='ipopt'))
+    p50, p99 = _percentiles_ms(_solve_times(ipopt_full, cap_full.problems, n_ipopt))
     out['mpc_ipopt_full_p50_ms'] = {'value': p50, 'unit': 'ms'}
     out['mpc_ipopt_full_p99_ms'] = {'value': p99, 'unit': 'ms'}
-    red, cap_red, ctrl_red = _loop('able_bodied', 'reduced', gait, duration)
-    warm_red = [t for t, s in zip(red['solve_time_s'], cap_red.problems) if not s[3]]
-    out['mpc_fast_reduced_p99_ms'] = {'value': _percentiles_ms(warm_red)[1], 'unit': 'ms'}
+    # The 4-state model is timed on the same closed-loop problems (its own closed loop does
+    # not track: it ignores the activation lag; see the report).
+    reduced = PredictionModel.from_leg_model(ctrl_full.leg_model, 'reduced', 0.02,
+                                             ctrl_full.settings.substeps)
+    problems = _reduced(cap_full.problems)
+    fast_red = FastSolver(reduced, MpcSettings(model='reduced'))
+    out['mpc_fast_reduced_p99_ms'] = {
+        'value': _percentiles_ms(_solve_times(fast_red, problems))[1], 'unit': 'ms'}
+    ipopt_red = IpoptSolver(reduced, MpcSettings(model='reduced', solver='ipopt'))
     out['mpc_ipopt_reduced_p99_ms'] = {
-        'value': _percentiles_ms(_ipopt_times(ctrl_red, cap_red, n_ipopt))[1], 'unit': 'ms'}
+        'value': _percentiles_ms(_solve_times(ipopt_red, problems, n_ipopt))[1], 'unit': 'ms'}
     whole = solve_whole_trial('able_bodied', gait, duration_s=duration)
     out['mpc_cost_ratio_to_whole_trial'] = {
         'value': float(able['metrics']['cost_total'] / whole['objective']), 'unit': 'ratio'}
