@@ -53,7 +53,7 @@ def test_node_publishes_at_its_rate_and_stops_on_stale_state():
     domain = random.randint(1, 100)
     env = {'ROS_DOMAIN_ID': str(domain)}
     proc = start_executable('fes_controller', 'controller', [
-        '--ros-args', '-p', 'horizon_steps:=10', '-p', 'state_timeout_s:=0.2'], env=env)
+        '--ros-args', '-p', 'state_timeout_s:=0.2'], env=env)
     old = os.environ.get('ROS_DOMAIN_ID')
     rclpy.init(domain_id=domain)
     probe = rclpy.create_node('controller_probe')

@@ -155,7 +155,7 @@ def test_first_move_matches_unconstrained_qp_on_linear_model(solver_cls):
     past = rng.uniform(0.3, 0.7, (4, model.max_delay))
     x0 = np.array([0.2, 0.0, 0.4, 0.0])
     settings = MpcSettings(horizon_steps=n, step_s=h, substeps=sub, lambda1=lam1,
-                           lambda2=lam2, model='reduced', ipopt_tol=1e-12)
+                           lambda2=lam2, model='reduced', ipopt_tol=1e-12, compile_c=False)
 
     def effective(u, k):  # noqa: E306
         return np.array([past[i, model.max_delay - d[i] + k] if k < d[i] else u[k - d[i], i]
@@ -207,7 +207,8 @@ def test_bounds_always_hold_under_extreme_references(able_model):
     for kind in ('full', 'reduced'):
         model = PredictionModel.from_leg_model(able_model, kind, 0.02, 4)
         # Tracking weighted far above effort, so the far references saturate muscles.
-        strong = dict(model=kind, horizon_steps=15, lambda1=50.0, lambda2=1e-3)
+        strong = dict(model=kind, horizon_steps=15, lambda1=50.0, lambda2=1e-3,
+                      compile_c=False)
         solvers = [FastSolver(model, MpcSettings(**strong, fast_iterations=3))]
         if kind == 'reduced':
             solvers.append(IpoptSolver(model, MpcSettings(**strong, solver='ipopt',

@@ -39,7 +39,8 @@ def _inputs(n, k):
 
 @pytest.mark.parametrize('mode', ['status', 'raise'])
 def test_failed_solves_reuse_the_shifted_plan_then_command_zero(standin_model, mode):
-    settings = MpcSettings(model='full', horizon_steps=10, max_consecutive_failures=3)
+    settings = MpcSettings(model='full', horizon_steps=10, max_consecutive_failures=3,
+                           compile_c=False)
     ctrl = MpcController(standin_model, settings)
     ctrl.solver = FailingSolver(ctrl.solver, fail_calls={3, 4, 5, 6}, mode=mode)
     x = np.array([0.1, 0.0, 0.5, 0.0])
@@ -64,7 +65,7 @@ def test_failed_solves_reuse_the_shifted_plan_then_command_zero(standin_model, m
 
 
 def test_commands_enter_the_delay_buffer_in_order(standin_model):
-    ctrl = MpcController(standin_model, MpcSettings(horizon_steps=8))
+    ctrl = MpcController(standin_model, MpcSettings(horizon_steps=8, compile_c=False))
     assert ctrl.prediction.max_delay == 2
     x = np.array([0.1, 0.0, 0.5, 0.0])
     sent = []
@@ -82,7 +83,7 @@ def test_commands_enter_the_delay_buffer_in_order(standin_model):
 def test_activation_estimate_follows_the_model_step_response(standin_model):
     # With a constant command the open-loop estimate approaches it like the model's 2nd-order
     # critically damped response delayed by ceil(delay / step) steps.
-    ctrl = MpcController(standin_model, MpcSettings(horizon_steps=5))
+    ctrl = MpcController(standin_model, MpcSettings(horizon_steps=5, compile_c=False))
     w = np.zeros(8)
     x = np.zeros(4)
     for _ in range(60):
