@@ -10,15 +10,20 @@ import numpy as np
 MUSCLE_NAMES = ('hip_flexor', 'hip_extensor', 'knee_flexor', 'knee_extensor')
 SATURATION_LEVEL = 0.99
 
-# The verdict's thresholds: the paper calls a trajectory infeasible when the model cannot
-# track it with the muscles available (large errors, excitations at 1).
+# The verdict's thresholds. The paper calls a trajectory infeasible for a subject when the
+# muscles cannot deliver it: large tracking errors while the excitations sit at their limit
+# (its Fig. 5). Large errors without saturation are not a strength limit (the eq. 8 effort
+# weight or the controller is), so they do not make the trajectory infeasible.
 FEASIBLE_RMS_DEG = 5.0
 FEASIBLE_MAX_DEG = 15.0
 FEASIBLE_SATURATION_FRACTION = 0.10
+JOINT_MUSCLES = {'hip': ('hip_flexor', 'hip_extensor'), 'knee': ('knee_flexor', 'knee_extensor')}
 FEASIBILITY_RULE = (
-    f'feasible when RMS tracking error <= {FEASIBLE_RMS_DEG:g} deg at hip and knee, maximum '
-    f'error <= {FEASIBLE_MAX_DEG:g} deg at both, and no muscle saturated (excitation >= '
-    f'{SATURATION_LEVEL:g}) for more than {100 * FEASIBLE_SATURATION_FRACTION:g} % of the time')
+    f'NOT feasible when, at the hip or the knee, the tracking error is beyond its bound (RMS > '
+    f'{FEASIBLE_RMS_DEG:g} deg or maximum > {FEASIBLE_MAX_DEG:g} deg) while a muscle of that '
+    f'joint sits at its limit (excitation >= {SATURATION_LEVEL:g}) for more than '
+    f'{100 * FEASIBLE_SATURATION_FRACTION:g} % of the time; otherwise feasible (tracking beyond '
+    'the bound without saturation is reported, but is not a strength limit)')
 
 
 def _as_1d(name, value, n=None):
@@ -124,28 +129,38 @@ def feasibility_verdict(metrics):
     Returns
     -------
     dict
-        ``feasible`` (bool), ``rule`` (the printed rule, :data:`FEASIBILITY_RULE`) and
-        ``reason`` (which numbers decided it).
+        ``feasible`` (bool), ``tracking_within_bounds`` (bool), ``rule`` (the printed rule,
+        :data:`FEASIBILITY_RULE`) and ``reason`` (which numbers decided it).
     """
-    reasons = []
-    for joint in ('hip', 'knee'):
+    infeasible, untracked = [], []
+    for joint, muscles in JOINT_MUSCLES.items():
         rms = metrics[f'rms_{joint}_deg']
         peak = metrics[f'max_{joint}_deg']
+        beyond = []
         if rms > FEASIBLE_RMS_DEG:
-            reasons.append(f'RMS {joint} error {rms:.2f} deg > {FEASIBLE_RMS_DEG:g} deg')
+            beyond.append(f'RMS {joint} error {rms:.2f} deg > {FEASIBLE_RMS_DEG:g} deg')
         if peak > FEASIBLE_MAX_DEG:
-            reasons.append(f'max {joint} error {peak:.2f} deg > {FEASIBLE_MAX_DEG:g} deg')
-    for name, frac in metrics['saturation_fraction'].items():
-        if frac > FEASIBLE_SATURATION_FRACTION:
-            reasons.append(f'{name} saturated {100 * frac:.1f} % of the time > '
-                           f'{100 * FEASIBLE_SATURATION_FRACTION:g} %')
-    feasible = not reasons
-    if feasible:
-        worst = max(metrics['saturation_fraction'].values())
-        reason = (f'RMS hip {metrics["rms_hip_deg"]:.2f} deg, knee '
-                  f'{metrics["rms_knee_deg"]:.2f} deg, max hip {metrics["max_hip_deg"]:.2f} '
-                  f'deg, knee {metrics["max_knee_deg"]:.2f} deg, worst saturation '
-                  f'{100 * worst:.1f} % of the time')
+            beyond.append(f'max {joint} error {peak:.2f} deg > {FEASIBLE_MAX_DEG:g} deg')
+        saturated = [f'{name} saturated {100 * metrics["saturation_fraction"][name]:.1f} % of '
+                     f'the time > {100 * FEASIBLE_SATURATION_FRACTION:g} %'
+                     for name in muscles
+                     if metrics['saturation_fraction'][name] > FEASIBLE_SATURATION_FRACTION]
+        if beyond and saturated:
+            infeasible.append(' and '.join(beyond) + ' while ' + ' and '.join(saturated))
+        elif beyond:
+            untracked.append(' and '.join(beyond) + ' without saturation')
+    feasible = not infeasible
+    worst = max(metrics['saturation_fraction'].values())
+    numbers = (f'RMS hip {metrics["rms_hip_deg"]:.2f} deg, knee {metrics["rms_knee_deg"]:.2f} '
+               f'deg, max hip {metrics["max_hip_deg"]:.2f} deg, knee '
+               f'{metrics["max_knee_deg"]:.2f} deg, worst saturation {100 * worst:.1f} % of '
+               'the time')
+    if not feasible:
+        reason = '; '.join(infeasible) + ': the muscles cannot deliver the trajectory'
+    elif untracked:
+        reason = ('; '.join(untracked) + ': strength is not the limit (tracking is limited by '
+                  'the effort weight of eq. 8 or by the controller); ' + numbers)
     else:
-        reason = '; '.join(reasons)
-    return {'feasible': feasible, 'rule': FEASIBILITY_RULE, 'reason': reason}
+        reason = numbers
+    return {'feasible': feasible, 'tracking_within_bounds': not untracked and feasible,
+            'rule': FEASIBILITY_RULE, 'reason': reason}

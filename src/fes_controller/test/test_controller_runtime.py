@@ -118,11 +118,24 @@ def test_metrics_known_answers():
     assert m['cost_knee'] == pytest.approx(2.0 * np.radians(3.0) ** 2)
     assert m['cost_excitation'] == pytest.approx(0.5 * (0.5 * 1.0 + 2.0 * 0.04))
     verdict = feasibility_verdict(m)
-    assert verdict['feasible'] is False and 'hip_flexor saturated 25.0 %' in verdict['reason']
+    # Saturated but tracking within the bounds: feasible (at the limit).
+    assert verdict['feasible'] is True and verdict['tracking_within_bounds'] is True
     assert verdict['rule'] == FEASIBILITY_RULE
+    # Hip error beyond its bound while a hip muscle saturates: not feasible, naming both.
+    far_hip = hip_des - np.radians(8.0)
+    bad = feasibility_verdict(compute_metrics(t, hip_des, far_hip, knee_des, knee, exc))
+    assert bad['feasible'] is False
+    assert 'RMS hip error 8.00 deg > 5 deg' in bad['reason']
+    assert 'hip_flexor saturated 25.0 %' in bad['reason']
+    # The same hip error with only a knee muscle saturated is not a strength limit of the hip.
+    exc_knee = np.zeros_like(exc)
+    exc_knee[t < 0.5, 3] = 1.0
+    other = feasibility_verdict(compute_metrics(t, hip_des, far_hip, knee_des, knee, exc_knee))
+    assert other['feasible'] is True and other['tracking_within_bounds'] is False
+    assert 'without saturation' in other['reason']
     exc[:, 0] = 0.0
     good = feasibility_verdict(compute_metrics(t, hip_des, hip, knee_des, knee, exc))
-    assert good['feasible'] is True
+    assert good['feasible'] is True and good['tracking_within_bounds'] is True
 
 
 def test_metrics_reject_bad_input_with_a_named_field():

@@ -183,6 +183,7 @@ def make_report(bag_path, out_dir, subject, deadline_s=0.02):
     summary = dict(metrics)
     summary.update({
         'feasible': bool(verdict['feasible']),
+        'tracking_within_bounds': bool(verdict['tracking_within_bounds']),
         'feasibility_rule': verdict['rule'],
         'feasibility_reason': verdict['reason'],
         'solve_p50_ms': float(np.median(solve_ms)) if len(solve_ms) else None,
