@@ -56,7 +56,9 @@ if [ "$(cat "$STAMPS/deps" 2>/dev/null || true)" != "$LOCK_SUM" ]; then
     "$VENV/bin/python" -m pip install -q --disable-pip-version-check "uv==$UV_VERSION"
   fi
   log "installing pinned dependencies (requirements.lock)"
-  "$VENV/bin/uv" pip sync --python "$VENV/bin/python" requirements.lock
+  # install, not sync: the ROS wheels carry extra dist-info (rclpy, std-msgs, ...) that a sync
+  # would take for strays and delete.
+  "$VENV/bin/uv" pip install --python "$VENV/bin/python" -r requirements.lock
   "$VENV/bin/uv" pip install --python "$VENV/bin/python" "uv==$UV_VERSION" >/dev/null
   # Source of the real gait data (bags/); its own pins are old, so no dependencies.
   "$VENV/bin/uv" pip install --python "$VENV/bin/python" --no-deps GaitAnalysisToolKit==0.2.0
