@@ -17,6 +17,11 @@
 """
 
 import collections
+import fcntl
+import os
+import select
+import struct
+import termios
 import threading
 import time
 from typing import Callable, List, Optional, Sequence, Tuple
@@ -27,6 +32,17 @@ from fes_stimulator_bridge.device import RehaStim2Device
 
 DIRECTION_TO_DEVICE = 0
 DIRECTION_FROM_DEVICE = 1
+
+#: Longest extra wait for the reader thread to parse what had arrived by an ack's deadline
+#: (host scheduling on a loaded machine), s; well below the device's 1.2 s watchdog.
+READER_GRACE_S = 0.5
+
+#: How long a stop after a fault waits for a write in progress to finish, s.
+STOP_LOCK_TIMEOUT_S = 0.2
+
+#: Deadline of one serial write (accepted by and drained from the driver), s. At 460800 baud
+#: the longest ScienceMode2 frame takes under 2 ms on the wire.
+WRITE_TIMEOUT_S = 0.1
 
 #: on_frame(direction, command_name, packet_number, raw_bytes, monotonic_ns)
 FrameCallback = Callable[[int, str, int, bytes, int], None]
@@ -91,23 +107,42 @@ class Link:
         raise NotImplementedError
 
 
+def _output_queue_bytes(fd: int) -> int:
+    """Return the bytes still queued for output in the tty driver (``TIOCOUTQ``)."""
+    return struct.unpack('i', fcntl.ioctl(fd, termios.TIOCOUTQ, b'\0\0\0\0'))[0]
+
+
 class SerialLink(Link):
     """ScienceMode2 serial link over pyserial (460800 baud, 8 data bits, even parity, 1 stop).
+
+    :meth:`write` does not use pyserial's ``Serial.write`` + ``flush``: ``Serial.write`` raises
+    ``Write timeout`` after ``os.write`` has already taken every byte whenever the calling thread
+    was not scheduled for longer than the time-out (a loaded machine, or another thread holding
+    the GIL), and ``flush`` (``tcdrain``) blocks without any time-out. Here a write fails only
+    when bytes are still not accepted by the driver, or still queued in it, at the deadline.
 
     Parameters
     ----------
     port : str
         Device path, e.g. ``/dev/ttyUSB0`` or a pty slave.
+    write_timeout_s : float
+        Deadline of one :meth:`write` (accepted and drained), s.
+    clock : callable() -> float
+        Monotonic clock, s.
     """
 
-    def __init__(self, port: str):
+    def __init__(self, port: str, write_timeout_s: float = WRITE_TIMEOUT_S,
+                 clock: Callable[[], float] = time.monotonic):
+        if not write_timeout_s > 0.0:
+            raise ValueError(f'write_timeout_s must be positive, got {write_timeout_s}')
         self.port = port
+        self.write_timeout_s = write_timeout_s
+        self._clock = clock
         self._serial = None
 
     def open(self) -> None:
         """Open the port."""
         import serial  # pyserial, imported here so the pure parts do not need it
-        import termios
         port = serial.Serial()
         port.port = self.port
         # Opened at 9600 baud first, then switched: a pty that a previous session left at
@@ -117,7 +152,7 @@ class SerialLink(Link):
         port.parity = serial.PARITY_EVEN
         port.stopbits = serial.STOPBITS_ONE
         port.timeout = 0.02
-        port.write_timeout = 0.1
+        port.write_timeout = self.write_timeout_s  # unused: write() is our own
         port.rtscts = False
         port.xonxoff = False
         try:
@@ -131,13 +166,50 @@ class SerialLink(Link):
         self._serial = port
 
     def write(self, data: bytes) -> None:
-        """Write and flush."""
-        import serial
+        """Write all bytes and wait until the driver has sent them, within the write time-out.
+
+        Raises
+        ------
+        OSError
+            When the port is closed or gone, or bytes are still unaccepted or queued in the
+            driver when ``write_timeout_s`` has passed (a real write time-out).
+        """
+        if self._serial is None or not self._serial.is_open:
+            raise OSError(f'write to {self.port} failed: port not open')
+        fd = self._serial.fd
+        deadline = self._clock() + self.write_timeout_s
+        pending = memoryview(bytes(data))
         try:
-            self._serial.write(data)
-            self._serial.flush()
-        except (serial.SerialException, OSError, AttributeError, TypeError) as exc:
+            while pending:
+                try:
+                    pending = pending[os.write(fd, pending):]
+                    continue
+                except (BlockingIOError, InterruptedError):
+                    pass
+                # Not writable now: wait for room until the deadline. select() only reports
+                # "not ready" once its time-out has run out, so this is a real time-out even
+                # when this thread was descheduled for a while.
+                _, ready, _ = select.select([], [fd], [], max(0.0, deadline - self._clock()))
+                if not ready:
+                    break
+            # Bounded drain (tcdrain has no time-out): poll the driver's output queue. The
+            # queue is read after the clock, so "queued at the deadline" is never stale.
+            queued = 0
+            while not pending:
+                now = self._clock()
+                queued = _output_queue_bytes(fd)
+                if queued == 0:
+                    return
+                if now >= deadline:
+                    break
+                time.sleep(0.0002)
+        except (OSError, ValueError) as exc:  # ValueError: select() on a closed descriptor
             raise OSError(f'write to {self.port} failed: {exc}')
+        if pending:
+            raise OSError(f'write to {self.port} timed out: {len(pending)} of {len(data)} bytes '
+                          f'not accepted within {self.write_timeout_s * 1e3:.0f} ms')
+        raise OSError(f'write to {self.port} timed out: {queued} bytes still queued in the '
+                      f'driver after {self.write_timeout_s * 1e3:.0f} ms')
 
     def read(self, timeout_s: float) -> bytes:
         """Read available bytes (at least one, or none after the port's 20 ms time-out)."""
@@ -259,6 +331,10 @@ class ScienceMode2Transport(Transport):
         self._ack_events = {}
         self._init_event = threading.Event()
         self._init_pn = 0
+        # Monotonic time at which the reader's last completed pass started its read: every byte
+        # that had arrived by then has been parsed and handled (acks set their events).
+        self._reader_pass_s = 0.0
+        self._reader_cond = threading.Condition()
         self._fault: Optional[TransportFault] = None
         self._running = False
         self._opened = False
@@ -281,11 +357,36 @@ class ScienceMode2Transport(Transport):
 
     def _set_fault(self, code: int, reason: str) -> None:
         with self._state_lock:
-            if self._fault is None:
+            first = self._fault is None
+            if first:
                 self._fault = TransportFault(code, reason)
         for event in list(self._ack_events.values()):
             event.set()
         self._init_event.set()
+        if first and self._opened:
+            self._best_effort_stop()
+
+    def _best_effort_stop(self) -> None:
+        """Send StopChannelListMode without waiting for its ack; ignore any failure.
+
+        Sent once on the first fault (and by :meth:`close` while stimulating): the device's
+        1.2 s watchdog would stop it too, but a device that can still hear us stops at once.
+        """
+        if not self._write_lock.acquire(timeout=STOP_LOCK_TIMEOUT_S):
+            return
+        try:
+            packet_number = self._pn
+            self._pn = (self._pn + 1) & 0xFF
+            frame = sm2.encode(packet_number, sm2.STOP_CHANNEL_LIST_MODE)
+            self.link.write(frame)
+            self.frames_sent += 1
+        except OSError:
+            return
+        finally:
+            self._write_lock.release()
+        self._stimulating = False
+        self._log(DIRECTION_TO_DEVICE, frame,
+                  sm2.Packet(packet_number, sm2.STOP_CHANNEL_LIST_MODE, b''))
 
     def fault(self) -> Optional[TransportFault]:
         """Return the latched fault, or None."""
@@ -297,15 +398,18 @@ class ScienceMode2Transport(Transport):
             packet_number = self._pn
             self._pn = (self._pn + 1) & 0xFF
         frame = sm2.encode(packet_number, command, data)
+        failure = None
         with self._write_lock:
             try:
                 self.link.write(frame)
+                self._last_tx_s = time.monotonic()
+                self.frames_sent += 1
             except OSError as exc:
-                self._set_fault(safety.FAULT_DEVICE_LOST,
-                                f'device lost: {exc}; reconnect it and call the reset service')
-                raise self._fault
-            self._last_tx_s = time.monotonic()
-            self.frames_sent += 1
+                failure = exc
+        if failure is not None:  # outside the write lock: the fault sends a stop
+            self._set_fault(safety.FAULT_DEVICE_LOST,
+                            f'device lost: {failure}; reconnect it and call the reset service')
+            raise self._fault
         self._log(DIRECTION_TO_DEVICE, frame, sm2.Packet(packet_number, command, data))
         return packet_number
 
@@ -320,7 +424,9 @@ class ScienceMode2Transport(Transport):
             self._acks.pop(pn, None)
             try:
                 self._write(command, data)
-                if not event.wait(self.ack_timeout_s):
+                deadline = time.monotonic() + self.ack_timeout_s
+                if (not event.wait(self.ack_timeout_s)
+                        and not self._ack_arrived_by(event, deadline)):
                     self._set_fault(safety.FAULT_NO_ACK,
                                     f'no {sm2.COMMAND_NAMES[sm2.ACK_OF[command]]} for packet '
                                     f'{pn} within {self.ack_timeout_s * 1e3:.0f} ms; '
@@ -345,9 +451,26 @@ class ScienceMode2Transport(Transport):
         self.frames_acknowledged += 1
         return packet
 
+    def _ack_arrived_by(self, event: threading.Event, deadline_s: float) -> bool:
+        """Tell whether an ack missing at ``deadline_s`` had in fact arrived by then.
+
+        The ack time-out measures the device, not this process: on a loaded host the reader
+        thread may not have run for a while, leaving the ack unparsed in the driver's buffer.
+        Wait (at most ``READER_GRACE_S``) until the reader has completed a pass that started
+        reading at or after the deadline; an ack that is still missing then did not arrive in
+        time. A reader that does not complete such a pass within the grace is a fault too.
+        """
+        with self._reader_cond:
+            self._reader_cond.wait_for(
+                lambda: (self._reader_pass_s >= deadline_s or event.is_set()
+                         or self._fault is not None or not self._running),
+                timeout=READER_GRACE_S)
+        return event.is_set() and self._fault is None
+
     # -- threads --------------------------------------------------------------------------------
     def _reader(self) -> None:
         while self._running:
+            started_s = time.monotonic()
             try:
                 data = self.link.read(0.02)
             except OSError as exc:
@@ -356,23 +479,28 @@ class ScienceMode2Transport(Transport):
                                     f'device lost: {exc}; reconnect it and call the reset '
                                     f'service')
                 return
-            if not data:
-                continue
-            garbage_before = self._parser.garbage_bytes
-            for packet, raw, problem in self._parser.feed(data):
-                self.frames_received += 1
-                self._log(DIRECTION_FROM_DEVICE, raw, packet)
-                if packet is None:
-                    self._set_fault(safety.FAULT_GARBAGE_RESPONSE,
-                                    f'invalid frame from the device ({problem}); check the '
-                                    f'cable and port, then reset')
-                    continue
-                self._handle(packet)
-            if self._parser.garbage_bytes > garbage_before:
+            if data:
+                self._process(data)
+            with self._reader_cond:
+                self._reader_pass_s = started_s
+                self._reader_cond.notify_all()
+
+    def _process(self, data: bytes) -> None:
+        garbage_before = self._parser.garbage_bytes
+        for packet, raw, problem in self._parser.feed(data):
+            self.frames_received += 1
+            self._log(DIRECTION_FROM_DEVICE, raw, packet)
+            if packet is None:
                 self._set_fault(safety.FAULT_GARBAGE_RESPONSE,
-                                f'{self._parser.garbage_bytes - garbage_before} bytes outside '
-                                f'any frame from the device (wrong port or baud rate?); reset '
-                                f'after checking the connection')
+                                f'invalid frame from the device ({problem}); check the '
+                                f'cable and port, then reset')
+                continue
+            self._handle(packet)
+        if self._parser.garbage_bytes > garbage_before:
+            self._set_fault(safety.FAULT_GARBAGE_RESPONSE,
+                            f'{self._parser.garbage_bytes - garbage_before} bytes outside '
+                            f'any frame from the device (wrong port or baud rate?); reset '
+                            f'after checking the connection')
 
     def _handle(self, packet: sm2.Packet) -> None:
         cmd = packet.command
@@ -462,7 +590,15 @@ class ScienceMode2Transport(Transport):
         self._command(sm2.STOP_CHANNEL_LIST_MODE)
 
     def close(self) -> None:
-        """Stop the threads and close the link."""
+        """Send a stop if still stimulating, stop the threads and close the link."""
+        if self._opened and self._stimulating:
+            try:
+                if self._fault is None:
+                    self.stop()
+                else:
+                    self._best_effort_stop()
+            except TransportFault:
+                pass
         self._running = False
         self._opened = False
         for thread in self._threads:
