@@ -1,0 +1,341 @@
+"""ScienceMode2 serial path on a loaded host: late threads are not device faults, real ones are.
+
+Regression tests of the closed-loop failure over the emulator pty: on a loaded 2-core machine
+pyserial's ``Serial.write`` raised ``Write timeout`` after ``os.write`` had already taken every
+byte (the thread was descheduled for more than the 100 ms time-out), and an ack sitting unparsed
+in the driver's buffer while the reader thread waited for the CPU was taken for a missing ack.
+Either latched a fault, the keep-alive stopped, and the stop at exit was skipped.
+"""
+
+import os
+import random
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+from fes_msgs.msg import MuscleExcitation, StimulationCommand, StimulatorStatus
+from fes_tools import qos, topics
+import pytest
+import rclpy
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.parameter import Parameter
+
+from fes_stimulator_bridge import safety
+from fes_stimulator_bridge import sciencemode2 as sm2
+from fes_stimulator_bridge import transport as tp
+from fes_stimulator_bridge.bridge_node import StimulatorBridgeNode
+from fes_stimulator_bridge.emulator import Emulator
+
+CFG = sm2.ChannelListConfig((1, 2, 3, 4), sm2.main_time_code(0.03), sm2.inter_pulse_code(0.008))
+PULSES = [(0, 200, 40)] * 4
+FRAME = sm2.watchdog(7)
+# A descheduling longer than the 100 ms write and ack time-outs.
+DESCHEDULED_S = 0.15
+
+
+@pytest.fixture(scope='module', autouse=True)
+def ros_context():
+    os.environ['ROS_DOMAIN_ID'] = str(random.randint(1, 100))
+    rclpy.init()
+    yield
+    rclpy.try_shutdown()
+
+
+def _wait(predicate, timeout_s=3.0):
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        if predicate():
+            return True
+        time.sleep(0.005)
+    return predicate()
+
+
+def _received(emu):
+    return b''.join(data for _, data in list(emu.rx_log))
+
+
+# -- link level ---------------------------------------------------------------------------------
+def test_write_completed_before_a_descheduling_is_not_a_timeout(monkeypatch):
+    """os.write took every byte, then the thread lost the CPU for 150 ms: not a failure."""
+    emu = Emulator()
+    link = tp.SerialLink(emu.start())
+    link.open()
+    real_write = os.write
+    fd = link._serial.fd
+
+    def write_then_descheduled(target, data):
+        n = real_write(target, data)
+        if target == fd:
+            time.sleep(DESCHEDULED_S)
+        return n
+
+    monkeypatch.setattr(os, 'write', write_then_descheduled)
+    try:
+        for _ in range(3):
+            link.write(FRAME)
+        assert _wait(lambda: _received(emu) == FRAME * 3), _received(emu)
+    finally:
+        monkeypatch.undo()
+        link.close()
+        emu.stop()
+
+
+def test_write_to_a_device_that_does_not_read_times_out():
+    """A pty whose other end never reads fills up: that is a real write time-out."""
+    master, slave = os.openpty()
+    link = tp.SerialLink(os.ttyname(slave), write_timeout_s=0.05)
+    link.open()
+    try:
+        start = time.monotonic()
+        with pytest.raises(OSError, match='timed out'):
+            for _ in range(100000):  # far more than any pty buffer
+                link.write(bytes(4096))
+        assert time.monotonic() - start < 30.0
+        # The time-out is the configured one, not a hang: one more write fails within it.
+        start = time.monotonic()
+        with pytest.raises(OSError, match='not accepted within 50 ms'):
+            link.write(FRAME)
+        assert 0.04 <= time.monotonic() - start < 1.0
+    finally:
+        link.close()
+        os.close(master)
+        os.close(slave)
+
+
+def test_write_on_a_closed_link_is_an_oserror(tmp_path):
+    emu = Emulator()
+    link = tp.SerialLink(emu.start())
+    link.open()
+    link.close()
+    try:
+        with pytest.raises(OSError, match='not open'):
+            link.write(FRAME)
+    finally:
+        emu.stop()
+
+
+def test_write_timeout_must_be_positive():
+    with pytest.raises(ValueError, match='write_timeout_s'):
+        tp.SerialLink('/dev/null', write_timeout_s=0.0)
+
+
+# -- transport level: a reader thread that runs late -------------------------------------------
+class LateReaderLink(tp.DeviceLink):
+    """Mock device link whose reader is descheduled before every read once ``late`` is set."""
+
+    late = False
+
+    def read(self, timeout_s):
+        if self.late:
+            time.sleep(DESCHEDULED_S)
+        return super().read(timeout_s)
+
+
+def _late_reader_transport():
+    link = LateReaderLink()
+    transport = tp.ScienceMode2Transport(link, 'mock')
+    transport.open(CFG)
+    link.late = True
+    return transport, link
+
+
+def test_ack_parsed_late_by_a_descheduled_reader_is_not_a_missing_ack():
+    transport, link = _late_reader_transport()
+    try:
+        for _ in range(5):
+            transport.update(PULSES)
+        assert transport.fault() is None
+        assert link.device.stimulating
+        transport.stop()
+        assert not link.device.stimulating
+    finally:
+        transport.close()
+
+
+def test_missing_ack_is_still_a_fault_with_a_late_reader():
+    transport, link = _late_reader_transport()
+    try:
+        transport.update(PULSES)
+        link.device.inject('no_ack')
+        start = time.monotonic()
+        with pytest.raises(tp.TransportFault) as info:
+            transport.update(PULSES)
+        elapsed = time.monotonic() - start
+        assert info.value.code == safety.FAULT_NO_ACK
+        # Detected within the ack time-out plus the reader's lateness, well before the 1.2 s
+        # device watchdog.
+        assert elapsed < transport.ack_timeout_s + tp.READER_GRACE_S
+        # The fault sent a stop without waiting for its ack: the device no longer stimulates.
+        assert _wait(lambda: not link.device.stimulating)
+        assert link.device.received[-1][1].command == sm2.STOP_CHANNEL_LIST_MODE
+    finally:
+        transport.close()
+
+
+def test_closing_while_stimulating_sends_stop():
+    link = tp.DeviceLink()
+    transport = tp.ScienceMode2Transport(link, 'mock')
+    transport.open(CFG)
+    transport.update(PULSES)
+    assert link.device.stimulating
+    transport.close()
+    assert not link.device.stimulating
+    assert link.device.received[-1][1].command == sm2.STOP_CHANNEL_LIST_MODE
+
+
+# -- node level: the bridge under GIL and CPU load, emulator in its own process ---------------
+def _burn(stop):
+    x = 0
+    while not stop.is_set():
+        x += 1
+
+
+class Load:
+    """Busy threads in this process (GIL) and busy processes (CPU) while the context is open."""
+
+    def __init__(self, threads=3, processes=2):
+        self.n_threads, self.n_processes = threads, processes
+
+    def __enter__(self):
+        self.stop = threading.Event()
+        self.threads = [threading.Thread(target=_burn, args=(self.stop,), daemon=True)
+                        for _ in range(self.n_threads)]
+        for thread in self.threads:
+            thread.start()
+        self.procs = [subprocess.Popen([sys.executable, '-c', 'while True: pass'])
+                      for _ in range(self.n_processes)]
+        return self
+
+    def __exit__(self, *exc):
+        self.stop.set()
+        for proc in self.procs:
+            proc.kill()
+            proc.wait()
+        for thread in self.threads:
+            thread.join()
+
+
+def _start_emulator(tmp_path):
+    link = tmp_path / 'rehastim2'
+    log = open(tmp_path / 'emulator.log', 'w')
+    proc = subprocess.Popen([sys.executable, '-m', 'fes_stimulator_bridge.emulator', '--link',
+                             str(link)], stdout=subprocess.PIPE, stderr=log)
+    port = proc.stdout.readline().decode().strip()
+    assert port, 'the emulator printed no pty path'
+    assert _wait(link.exists, 5.0)
+    return proc, link
+
+
+def _stop_emulator(proc, tmp_path):
+    proc.send_signal(signal.SIGINT)
+    proc.wait(timeout=5.0)
+    return (tmp_path / 'emulator.log').read_text()
+
+
+class Peer:
+    """Publishes excitations and records what the bridge delivers."""
+
+    def __init__(self):
+        self.node = rclpy.create_node(f'load_peer_{random.randint(0, 10**6)}')
+        self.pub = self.node.create_publisher(MuscleExcitation, topics.EXCITATION,
+                                              qos.COMMAND_QOS)
+        self.delivered, self.status = [], []
+        self.node.create_subscription(StimulationCommand, topics.STIMULATION_DELIVERED,
+                                      self.delivered.append, qos.COMMAND_QOS)
+        self.node.create_subscription(StimulatorStatus, topics.STIMULATOR_STATUS,
+                                      self.status.append, qos.STATUS_QOS)
+
+    def send(self, u):
+        msg = MuscleExcitation()
+        msg.excitation = [float(u)] * 4
+        self.pub.publish(msg)
+
+
+def _play(executor, peer, duration_s, u=0.5, period_s=0.02):
+    """Publish at 50 Hz for ``duration_s``, spinning in between; return the number sent."""
+    start, sent = time.monotonic(), 0
+    while time.monotonic() - start < duration_s:
+        target = start + sent * period_s
+        while time.monotonic() < target:
+            executor.spin_once(timeout_sec=max(0.0, target - time.monotonic()))
+        peer.send(u)
+        sent += 1
+    return sent
+
+
+def test_node_delivers_continuously_under_load_and_cleanup_stops_the_device(tmp_path):
+    """In-process bridge node, a busy thread contending for its GIL, 4 s at 50 Hz."""
+    emu, link = _start_emulator(tmp_path)
+    node = StimulatorBridgeNode(parameter_overrides=[
+        Parameter('transport', value='serial'), Parameter('serial_port', value=str(link)),
+        Parameter('deadman_timeout_s', value=0.5)])
+    peer = Peer()
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    executor.add_node(peer.node)
+    try:
+        assert node.core is not None and node.core.output_enabled, node._fail_reason
+        end = time.monotonic() + 10.0
+        while peer.pub.get_subscription_count() == 0 and time.monotonic() < end:
+            executor.spin_once(timeout_sec=0.01)
+        assert peer.pub.get_subscription_count() > 0, 'the bridge never subscribed'
+        with Load(threads=1, processes=2):
+            sent = _play(executor, peer, 4.0)
+            end = time.monotonic() + 2.0
+            while time.monotonic() < end and len(peer.delivered) < sent:
+                executor.spin_once(timeout_sec=0.01)
+        # No transport fault latched (a dead-man zero in a starved process is not one).
+        assert node.core.transport.fault() is None, node.core.transport.fault().reason
+        assert not node.core.gate.latched_fault, node.core.gate.fault_reason
+        received = node.core.commands_received
+        assert received >= 0.5 * sent, (received, sent)
+        # Every excitation the bridge took was sent to the device and acknowledged.
+        assert len(peer.delivered) >= received - 2, (len(peer.delivered), received)
+        node.shutdown_output()  # what main() runs on SIGINT / SIGTERM
+    finally:
+        executor.shutdown()
+        peer.node.destroy_node()
+        node.destroy_node()
+        log = _stop_emulator(emu, tmp_path)
+    lines = log.strip().splitlines()
+    assert 'stimulation on' in log, log
+    assert 'watchdog expired' not in log, log
+    assert lines[-1].endswith('stimulation off'), log
+
+
+@pytest.mark.parametrize('sig', [signal.SIGINT])
+def test_bridge_process_under_load_stops_the_device_on_signal(tmp_path, sig):
+    """Bridge executable under CPU load, 3 s at 50 Hz, then SIGINT: its stop reaches the device."""
+    emu, link = _start_emulator(tmp_path)
+    bridge = subprocess.Popen(
+        [sys.executable, '-m', 'fes_stimulator_bridge.bridge_node', '--ros-args',
+         '-p', 'transport:=serial', '-p', f'serial_port:={link}',
+         '-p', 'deadman_timeout_s:=0.5'],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    peer = Peer()
+    executor = SingleThreadedExecutor()
+    executor.add_node(peer.node)
+    try:
+        def active():
+            executor.spin_once(timeout_sec=0.05)
+            return bool(peer.status) and peer.status[-1].state == StimulatorStatus.STATE_ACTIVE
+        assert _wait(active, 20.0), bridge.stdout.read1().decode()
+        with Load(threads=0, processes=3):
+            sent = _play(executor, peer, 3.0)
+            bridge.send_signal(sig)
+            rc = bridge.wait(timeout=10.0)
+        output = bridge.stdout.read().decode()
+        assert rc == 0, output
+        assert 'device lost' not in output and 'Ack for packet' not in output, output
+        assert len(peer.delivered) >= 0.8 * sent, (len(peer.delivered), sent)
+    finally:
+        if bridge.poll() is None:
+            bridge.kill()
+        executor.shutdown()
+        peer.node.destroy_node()
+        log = _stop_emulator(emu, tmp_path)
+    assert 'stimulation on' in log, log
+    assert 'watchdog expired' not in log, log
+    assert log.strip().splitlines()[-1].endswith('stimulation off'), log
