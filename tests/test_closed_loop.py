@@ -94,8 +94,16 @@ def test_killing_a_node_leaves_stimulator_stopped(victim, short_gait_bag, ros_no
                         transport=transport)
     killed = {}
 
+    def device_stimulating():
+        # The bridge is killed while the device stimulates (else nothing is left to stop): the
+        # controller's first excitations are zero, so a fixed time may come before any pulse.
+        if victim != 'stimulator_bridge':
+            return True
+        log = run.group.log_dir / 'emulator.log'
+        return log.is_file() and 'stimulation on' in log.read_text()
+
     def kill_mid_run(elapsed_s):
-        if not killed and elapsed_s >= 0.6:
+        if not killed and elapsed_s >= 0.6 and device_stimulating():
             proc = next(p for p in run.group.processes if p.name == victim)
             proc.stop_signal = 'SIGKILL (test)'
             os.kill(proc.popen.pid, signal.SIGKILL)
@@ -105,6 +113,10 @@ def test_killing_a_node_leaves_stimulator_stopped(victim, short_gait_bag, ros_no
         run.start()
         run.play(kill_mid_run)
         if victim == 'stimulator_bridge':
+            deadline = time.monotonic() + 10.0
+            while not killed and time.monotonic() < deadline:
+                kill_mid_run(float('inf'))
+                time.sleep(0.05)
             time.sleep(1.6)  # longer than the device watchdog (1.2 s)
     finally:
         run.stop()
