@@ -100,7 +100,9 @@ def test_killing_a_node_leaves_stimulator_stopped(victim, short_gait_bag, ros_no
         if victim != 'stimulator_bridge':
             return True
         log = run.group.log_dir / 'emulator.log'
-        return log.is_file() and 'stimulation on' in log.read_text()
+        changes = [line for line in log.read_text().splitlines()
+                   if 'stimulation o' in line] if log.is_file() else []
+        return bool(changes) and changes[-1].endswith('stimulation on')
 
     def kill_mid_run(elapsed_s):
         if not killed and elapsed_s >= 0.6 and device_stimulating():
