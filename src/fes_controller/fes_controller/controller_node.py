@@ -9,17 +9,26 @@ solve competed for the GIL with the executor's spinning and the rate fell to 10-
 state older than ``state_timeout_s`` stops commanding (zero excitation, STATUS_STALE_STATE).
 The excitation is stamped with the stamp of the leg state it was computed from (end-to-end
 latency can be measured downstream).
+
+Time alignment: the reference and the gait inputs of the horizon are taken for the instant
+the leg state describes (its stamp), from the preview windows received
+(:class:`fes_model.preview.GaitPreviewBuffer`), as the offline loop takes them for the plant's
+time; the newest GaitReference alone is 0-10 ms (its period) plus transport delay off that
+instant, and a whole stall off after one, which costs degrees of tracking in stance. Stamps
+that are zero or more than 1 s from this node's clock are taken as the arrival time.
 """
 
 import threading
 import time
 
 from fes_model.dynamics import LegModel
+from fes_model.preview import gait_reference_window, GaitPreviewBuffer, stamp_s
 from fes_model.profile import load_profile, ProfileError
 from fes_msgs.msg import ControllerDiagnostics, GaitReference, LegState, MuscleExcitation
 from fes_tools import qos, topics
 import numpy as np
 import rclpy
+from rclpy._rclpy_pybind11 import RCLError
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
@@ -119,7 +128,9 @@ class ControllerNode(Node):
         self._lock = threading.Lock()
         self._leg = None
         self._leg_time = None
+        self._leg_stamp_s = None
         self._ref = None
+        self._preview = GaitPreviewBuffer()
         self._last_w = np.zeros((2, 8))
         self._busy = threading.Event()
         self.ticks = 0
@@ -150,13 +161,35 @@ class ControllerNode(Node):
                 setattr(self.core.settings, param.name, float(param.value))
         return SetParametersResult(successful=True)
 
+    def _now_s(self):
+        return self.get_clock().now().nanoseconds * 1e-9
+
     def _on_leg(self, msg):
         with self._lock:
             self._leg = msg
             self._leg_time = time.monotonic()
+            self._leg_stamp_s = stamp_s(msg.header.stamp, self._now_s())
 
     def _on_ref(self, msg):
+        if len(msg.sample) == 0:
+            return
+        try:
+            window = gait_reference_window(msg)
+        except ValueError as exc:
+            self.get_logger().warning(f'gait reference ignored: {exc}',
+                                      throttle_duration_sec=1.0)
+            return
+        stamp = stamp_s(msg.header.stamp, self._now_s())
         with self._lock:
+            latest = self._preview.latest_stamp_s
+            if latest is not None and stamp < latest:
+                self._preview.clear()  # a new playback (or a clock jump): start over
+            try:
+                self._preview.add(stamp, *window)
+            except ValueError as exc:
+                self.get_logger().warning(f'gait reference ignored: {exc}',
+                                          throttle_duration_sec=1.0)
+                return
             self._ref = msg
 
     def _on_tick(self):
@@ -172,6 +205,10 @@ class ControllerNode(Node):
             self._busy.set()
             try:
                 self._control_step()
+            except RCLError:
+                if self.context.ok():
+                    raise
+                return  # a publish raced the shutdown: nothing left to command
             except Exception as exc:  # noqa: B902 - keep commanding zero, never die silently
                 self.get_logger().error(f'control step failed: {exc}')
                 self._publish(np.zeros(4), None, STATUS_STALE_STATE, f'internal error: {exc}')
@@ -181,6 +218,7 @@ class ControllerNode(Node):
     def _control_step(self):
         with self._lock:
             leg, leg_time, ref = self._leg, self._leg_time, self._ref
+            leg_stamp = self._leg_stamp_s
         now = time.monotonic()
         if leg is None or now - leg_time > self.state_timeout_s:
             age = 'no leg state yet' if leg is None else f'leg state {now - leg_time:.3f} s old'
@@ -197,7 +235,9 @@ class ControllerNode(Node):
             self._publish(step.excitation, leg, step.status, step.status_text)
             return
         s = self.core.settings
-        w, r = reference_window(ref, s.horizon_steps, s.step_s)
+        times = leg_stamp + s.step_s * np.arange(s.horizon_steps + 1)
+        with self._lock:
+            w, r = self._preview.sample(times)
         self._last_w = w[:2]
         x = self._x_mech(leg, w[0, 1])
         norms = (ref.hip_angle_max_rad or float(np.max(np.abs(r[:, 0]))) or 1.0,
@@ -211,6 +251,8 @@ class ControllerNode(Node):
                          leg.knee_angle_rad, leg.knee_velocity_rad_s])
 
     def _publish(self, excitation, leg, status, text, step=None):
+        if not self.context.ok():
+            return  # shutting down: the publishers are gone
         msg = MuscleExcitation()
         if leg is not None:
             msg.header.stamp = leg.header.stamp

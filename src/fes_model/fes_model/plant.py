@@ -236,22 +236,33 @@ class Plant:
         return out
 
     def step(self, excitation, w, duration_s):
-        """Hold ``excitation`` (4) and ``w`` (8) for ``duration_s`` and advance.
+        """Hold ``excitation`` (4) for ``duration_s`` and advance.
 
+        ``w`` is either the gait inputs (8) held over the duration, or a function
+        ``w(times_s) -> (n, 8)`` giving them at the start time of every physics step (time-
+        varying inputs, as :func:`fes_controller.offline.run_closed_loop` applies them).
         The duration is taken in whole physics steps; the fraction left over is carried to the
         next call, so the simulated time stays exact over many calls. Returns ``state``.
         """
         if not (math.isfinite(duration_s) and duration_s >= 0.0):
             raise ValueError(f'duration_s must be finite and >= 0, got {duration_s}')
         u, _ = sanitize_excitation(excitation)
-        w_vec = np.asarray(w, dtype=float).reshape(-1)
-        if w_vec.size != NW:
-            raise ValueError(f'w must have {NW} values in the order of W_NAMES, got '
-                             f'{w_vec.size}')
         total = duration_s * self.physics_rate_hz + self._remainder_s
         n = int(math.floor(total + 1e-9))
+        if callable(w):
+            w_seq = np.asarray(w(self.time_s + self.dt_s * np.arange(n)), dtype=float)
+            if w_seq.shape != (n, NW):
+                raise ValueError(f'w(times) must return ({n}, {NW}) gait inputs, got '
+                                 f'{w_seq.shape}')
+            w_seq = w_seq.T
+        else:
+            w_vec = np.asarray(w, dtype=float).reshape(-1)
+            if w_vec.size != NW:
+                raise ValueError(f'w must have {NW} values in the order of W_NAMES, got '
+                                 f'{w_vec.size}')
+            w_seq = np.repeat(w_vec[:, None], n, axis=1)
         self._remainder_s = max(total - n, 0.0)
-        self.advance(np.repeat(u[:, None], n, axis=1), np.repeat(w_vec[:, None], n, axis=1))
+        self.advance(np.repeat(u[:, None], n, axis=1), w_seq)
         return self.state
 
     # -- outputs -----------------------------------------------------------------------------
@@ -496,9 +507,25 @@ class RealTimePacer:
         self.max_catch_up_s = float(max_catch_up_s)
         self.restart()
 
-    def restart(self):
-        """Forget the origin (after a hold or a reset)."""
-        self._origin = None
+    def restart(self, wall_s=None, sim_s=None):
+        """Forget the origin (after a hold or a reset), or set it.
+
+        With ``wall_s`` and ``sim_s`` the simulation time ``sim_s`` is tied to the wall time
+        ``wall_s`` (for example the stamp of the first gait input), otherwise the next tick
+        sets the origin.
+        """
+        self._origin = None if wall_s is None else (float(wall_s), float(sim_s))
+
+    @property
+    def origin(self):
+        """``(wall_s, sim_s)`` tied together, or None before the first tick."""
+        return self._origin
+
+    def wall_time(self, sim_s):
+        """Wall time at which the simulation should be at ``sim_s`` (None without origin)."""
+        if self._origin is None:
+            return None
+        return self._origin[0] + (float(sim_s) - self._origin[1]) / self.real_time_factor
 
     def duration(self, wall_s, sim_s):
         """Return ``(simulation time to advance this tick, lag dropped in s or 0)``."""

@@ -5,9 +5,9 @@ Subscribes
 - ``fes_tools.topics.EXCITATION`` (fes_msgs/MuscleExcitation) when ``input_mode`` is
   ``excitation``, or ``fes_tools.topics.STIMULATION_DELIVERED`` (fes_msgs/StimulationCommand,
   mapped through the subject's recruitment curves) when it is ``stimulation``.
-- ``fes_tools.topics.GAIT_REFERENCE`` (fes_msgs/GaitReference): ``sample[0]`` gives the trunk
-  angle and velocity, the hip acceleration, the ground reaction force and the centre of
-  pressure (the model's exogenous inputs w).
+- ``fes_tools.topics.GAIT_REFERENCE`` (fes_msgs/GaitReference): the trunk angle and velocity,
+  the hip acceleration, the ground reaction force and the centre of pressure (the model's
+  exogenous inputs w) of the moment and of the preview window that follows it.
 
 Publishes (at ``publish_rate_hz``)
 ----------------------------------
@@ -40,9 +40,20 @@ Stale or missing input (the documented policy)
 
 Each timer tick advances the plant by ``1 / publish_rate_hz`` of simulation time. With
 ``catch_up`` (default) a tick that comes late (loaded machine) advances by the lag instead, at
-most 0.1 s (a longer lag is dropped and logged), so the simulated person keeps pace with the
-wall-clock gait player and controller; set ``catch_up: false`` for exactly one period per tick
-(deterministic for the same sequence of inputs per tick), or use lock-step mode.
+most ``max_catch_up_s`` (a longer lag is dropped and logged), so the simulated person keeps
+pace with the wall-clock gait player and controller; set ``catch_up: false`` for exactly one
+period per tick (deterministic for the same sequence of inputs per tick), or use lock-step mode.
+
+Time alignment of the gait inputs (wall-clock mode): the simulation time is tied to the clock
+of the gait messages' stamps at the trial start (the stamp of the first gait input), and every
+physics step takes the gait inputs of its own instant from the preview windows received
+(:class:`fes_model.preview.GaitPreviewBuffer`), not the newest message's first sample: the
+ground reaction force then acts on the leg at the time it was recorded, whatever the transport
+delay, the 10 ms message period or a stall of the player or of this node (up to the preview
+length). Leg states are stamped with the instant they describe on that clock, so the controller
+can take its reference for exactly that instant. Lock-step mode uses the newest message's first
+sample, as its timing follows the commands, not a clock. Messages without a stamp (zero) or
+with one more than 1 s from this node's clock are taken as stamped on arrival.
 
 Hold until start (``hold_until_start``, default true): after start-up and after every reset
 the leg is held still (published, not integrated, simulation time stopped) until the trial
@@ -58,7 +69,6 @@ simulation time, which is also published on ``/clock``.
 """
 
 import math
-import time
 
 import numpy as np
 import rclpy
@@ -70,6 +80,7 @@ from rclpy._rclpy_pybind11 import RCLError
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
+from builtin_interfaces.msg import Time
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
@@ -77,6 +88,7 @@ from fes_model.conventions import JOINT_NAMES, NUM_MUSCLES
 from fes_model.dynamics import carry_point_with_shank
 from fes_model.gait import NW
 from fes_model.plant import Plant, RealTimePacer, StaleInputPolicy
+from fes_model.preview import gait_reference_window, GaitPreviewBuffer, stamp_s
 from fes_model.profile import ProfileError, load_profile
 from fes_model.recruitment import excitation_from_stimulation
 
@@ -212,8 +224,12 @@ class PlantNode(Node):
                 read_only=True)).value
         rtf = self.declare_parameter(
             'real_time_factor', 1.0, _float_descriptor(
-                'Simulated seconds per wall second of the tick timer', 0.01, 100.0,
-                True)).value
+                'Simulated seconds per wall second of the tick timer (and playback rate '
+                'assumed for the gait previews)', 0.01, 100.0, True)).value
+        max_catch_up = self.declare_parameter(
+            'max_catch_up_s', 0.5, _float_descriptor(
+                'Longest lag a late tick catches up in one go, s (a longer one is dropped)',
+                0.0, 5.0, True)).value
         if self._grf_point not in GRF_POINTS:
             raise ValueError(f'parameter grf_point = {self._grf_point!r} is invalid; use one '
                              'of: ' + ', '.join(GRF_POINTS))
@@ -225,11 +241,10 @@ class PlantNode(Node):
         self.plant = Plant(self.profile, physics_rate_hz=physics_rate, fatigue=fatigue)
         self._period_s = 1.0 / publish_rate
         self._policy = StaleInputPolicy(timeout, decay)
-        self._pacer = RealTimePacer(self._period_s, rtf)
+        self._pacer = RealTimePacer(self._period_s, rtf, max_catch_up)
+        self._preview = GaitPreviewBuffer(time_scale=rtf)
         self._w = np.zeros(NW)
-        self._w_ref_x = np.zeros(4)
         self._w_time_s = None
-        self._in_stance = False
         self._stale_warned = False
         self._gait_stale_warned = False
         self._held = False
@@ -252,8 +267,9 @@ class PlantNode(Node):
                            if self._publish_clock else None)
         self.create_service(ResetLeg, topics.PLANT_RESET_SERVICE, self._on_reset)
         self._received_command = False
-        for duration in (self._period_s, self._lock_step_period_s):
-            self.plant.warm_up(int(math.floor(duration * physics_rate + 1e-9)))
+        # Every chunk size: a catch-up tick advances by any number of steps, and compiling a
+        # chunk on first use would stall the loop right when it is already late.
+        self.plant.warm_up()
         self._timer = self.create_timer(self._period_s / rtf, self._tick)
         self.get_logger().info(
             f'plant: subject {self.profile.name} ({self.profile.source}), physics '
@@ -297,52 +313,76 @@ class PlantNode(Node):
         if self._lock_step:
             self._advance(self._lock_step_period_s)
 
+    def _now_s(self):
+        return self.get_clock().now().nanoseconds * 1e-9
+
     def _on_gait(self, msg):
         if not msg.sample:
             self.get_logger().warning('gait reference without samples ignored',
                                       throttle_duration_sec=1.0)
             return
-        w = gait_reference_to_w(msg)
-        if not np.all(np.isfinite(w)):
+        offsets, w, ref = gait_reference_window(msg)
+        if not (np.all(np.isfinite(w)) and np.all(np.isfinite(ref))):
             self.get_logger().warning('gait reference with NaN or inf inputs ignored',
                                       throttle_duration_sec=1.0)
             return
-        self._w = w
-        sample = msg.sample[0]
-        self._w_ref_x = np.array([sample.hip_angle_rad - sample.trunk_angle_rad, 0.0,
-                                  sample.knee_angle_rad, 0.0])
+        stamp = stamp_s(msg.header.stamp, self._now_s())
+        latest = self._preview.latest_stamp_s
+        if latest is not None and stamp < latest:
+            self._preview.clear()  # a new playback (or a clock jump): start over
+        self._preview.add(stamp, offsets, w, ref)
+        self._w = w[0]
         self._w_time_s = self.plant.time_s
-        self._in_stance = bool(msg.sample[0].in_stance)
         self._gait_stale_warned = False
         if self._held:
-            self._release()
+            self._release(stamp)
 
-    def _release(self):
-        """End the hold: re-apply the requested joint angles with the current trunk angle."""
+    def _release(self, wall_s=None):
+        """End the hold: re-apply the requested joint angles with the current trunk angle.
+
+        The simulation time of this moment is tied to ``wall_s`` (the stamp of the gait input
+        that starts the trial; default now).
+        """
         self._held = False
+        self._pacer.restart(self._now_s() if wall_s is None else wall_s, self.plant.time_s)
         if self._pending_reset is not None:
             x = self.plant.model.state_from_joint_angles(*self._pending_reset, self._current_w())
             self.plant.reset(x_mech=x, time_s=self.plant.time_s)
             self._pending_reset = None
         self.get_logger().info(f'trial start at t = {self.plant.time_s:.3f} s: simulating')
 
-    def _current_w(self):
+    def _gait_times(self, sim_times_s):
+        """Clock times (of the gait stamps) of simulation times; the newest stamp if untied."""
+        sim_times_s = np.atleast_1d(np.asarray(sim_times_s, dtype=float))
+        origin = None if self._lock_step else self._pacer.origin
+        if origin is None:
+            return np.full(sim_times_s.shape, self._preview.latest_stamp_s)
+        return origin[0] + (sim_times_s - origin[1]) / self._pacer.real_time_factor
+
+    def _w_at(self, sim_times_s):
+        """Gait inputs (m, 8) at simulation times (preview, stale policy, GRF point)."""
+        sim_times_s = np.atleast_1d(np.asarray(sim_times_s, dtype=float))
         t = self.plant.time_s
         if self._w_time_s is not None and t - self._w_time_s <= self._gait_timeout_s:
-            if self._grf_point == 'body_fixed' and (self._w[4] != 0.0 or self._w[5] != 0.0):
-                w = self._w.copy()
-                w[6:8] = carry_point_with_shank(self.profile, w[6:8], self._w_ref_x,
-                                                self.plant.x_mech)
-                return w
-            return self._w
+            w, ref = self._preview.sample(self._gait_times(sim_times_s))
+            if self._grf_point == 'body_fixed':
+                loaded = (w[:, 4] != 0.0) | (w[:, 5] != 0.0)
+                x_now = self.plant.x_mech
+                for i in np.flatnonzero(loaded):
+                    x_ref = np.array([ref[i, 0] - w[i, 0], 0.0, ref[i, 1], 0.0])
+                    w[i, 6:8] = carry_point_with_shank(self.profile, w[i, 6:8], x_ref, x_now)
+            return w
         if self._w_time_s is not None and not self._gait_stale_warned:
             self.get_logger().warning(
                 f'no gait input for {self._gait_timeout_s:g} s: hip fixed, no ground reaction '
                 'force, trunk angle held')
             self._gait_stale_warned = True
-        fallback = np.zeros(NW)
-        fallback[0] = self._w[0]
+        fallback = np.zeros((sim_times_s.size, NW))
+        fallback[:, 0] = self._w[0]
         return fallback
+
+    def _current_w(self):
+        return self._w_at(self.plant.time_s)[0]
 
     # -- simulation --------------------------------------------------------------------------
     def _reset_to(self, hip, hip_vel, knee, knee_vel):
@@ -381,9 +421,9 @@ class PlantNode(Node):
             return
         duration = self._period_s
         if self._held:
-            self._pacer.restart()
+            pass
         elif self._catch_up:
-            duration, dropped = self._pacer.duration(time.monotonic(), self.plant.time_s)
+            duration, dropped = self._pacer.duration(self._now_s(), self.plant.time_s)
             if dropped > 0.0:
                 self.get_logger().warning(
                     f'plant fell {dropped:.3f} s behind the wall clock (machine overloaded); '
@@ -400,13 +440,12 @@ class PlantNode(Node):
             self.get_logger().warning(
                 f'excitation stale for more than {self._policy.timeout_s:g} s; decaying to zero')
             self._stale_warned = True
-        w = self._current_w()
         try:
-            self.plant.step(self._policy.value(t), w, duration_s)
+            self.plant.step(self._policy.value(t), self._w_at, duration_s)
         except FloatingPointError as exc:
             self.get_logger().error(f'{exc}; resetting the plant to its initial state')
             self._reset_to(*self._initial)
-        self._publish(w)
+        self._publish(self._current_w())
 
     def _publish(self, w):
         if not self.context.ok():
@@ -420,6 +459,11 @@ class PlantNode(Node):
             self._clock_pub.publish(clock)
         if self._clock_pub is not None:
             stamp = clock.clock
+        elif not self._held and not self._lock_step and self._pacer.origin is not None:
+            # The instant the state describes, on the clock of the gait stamps.
+            wall = float(self._gait_times(out['time_s'])[0])
+            sec = int(math.floor(wall))
+            stamp = Time(sec=sec, nanosec=min(int(round((wall - sec) * 1e9)), 999999999))
         else:
             stamp = self.get_clock().now().to_msg()
         msg = LegState()

@@ -20,6 +20,8 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
+
 from fes_tools import topics
 from fes_tools.launch import LaunchError, ProcessGroup, wait_for_nodes
 
@@ -77,7 +79,7 @@ class ClosedLoopRun:
     """
 
     def __init__(self, subject, run_dir, gait_bag, probe, transport='mock', serial_port='',
-                 preview_horizon_s=0.6):
+                 preview_horizon_s=0.6, preview_step_s=None):
         from fes_tools.gait_data import load_reference_gait
 
         self.subject = subject
@@ -90,6 +92,10 @@ class ClosedLoopRun:
         self.transport = transport
         self.serial_port = serial_port
         self.preview_horizon_s = preview_horizon_s
+        # The preview at the gait's own sample spacing: plant and controller interpolate it at
+        # their own instants exactly as the offline loop interpolates the recording.
+        self.preview_step_s = (float(np.median(np.diff(self.trajectory.time_s)))
+                               if preview_step_s is None else float(preview_step_s))
         self.group = ProcessGroup(self.run_dir / 'logs')
         self.codes = {}
 
@@ -128,7 +134,8 @@ class ClosedLoopRun:
         group = self.group
         player = group.start_node('gait_player', 'fes_tools', 'gait_player', [
             '--ros-args', '-p', f'bag:={self.gait_bag}', '-p', 'exit_at_end:=true',
-            '-p', f'preview_horizon_s:={self.preview_horizon_s}'])
+            '-p', f'preview_horizon_s:={self.preview_horizon_s}',
+            '-p', f'preview_step_s:={self.preview_step_s}'])
         start = time.monotonic()
         while player.alive():
             group.check_alive()
