@@ -9,8 +9,13 @@
   Watchdog whenever nothing was sent for ``keepalive_s`` (default 0.5 s, below half of the
   device's 1.2 s time-out); a reader thread parses every frame. A missing or negative ack, a
   StimulationError, garbage, an unexpected Init (the device reset) or a link error is a fault:
-  the transport stops working until it is closed and opened again (reconnect only by an
-  explicit reset of the bridge).
+  a StopChannelListMode is sent at once without waiting for its ack (best effort) and the
+  transport stops working until it is closed and opened again (reconnect only by an explicit
+  reset of the bridge); ``close`` also sends a stop while stimulating.
+- Time-outs measure the device, not this host's scheduling: a serial write fails only when
+  bytes are still unaccepted or queued in the driver at its deadline (see :class:`SerialLink`),
+  and a missing ack is declared only after the reader has parsed everything that had arrived by
+  the ack's deadline (at most ``READER_GRACE_S`` later on a loaded machine).
 - :class:`SerialLink` is pyserial (460800 baud, 8E1); :class:`DeviceLink` connects to an
   in-process :class:`~fes_stimulator_bridge.device.RehaStim2Device`.
 - :func:`make_mock_transport` (the ``mock`` transport) and :func:`make_serial_transport`.
@@ -363,6 +368,8 @@ class ScienceMode2Transport(Transport):
         for event in list(self._ack_events.values()):
             event.set()
         self._init_event.set()
+        with self._reader_cond:
+            self._reader_cond.notify_all()
         if first and self._opened:
             self._best_effort_stop()
 
