@@ -6,7 +6,7 @@ plant:
   ros__parameters:
     subject_profile: paraplegic_t10     # the simulated ('true') person, config/subjects/
     physics_rate_hz: 1000.0            # integration step rate, Hz
-    publish_rate_hz: 200.0             # tick and LegState/JointState rate, Hz
+    publish_rate_hz: 100.0             # tick and LegState/JointState rate, Hz (physics 1 kHz)
     input_mode: excitation             # 'excitation' (MuscleExcitation) or 'stimulation'
     input_timeout_s: 0.1               # hold a silent excitation this long, s ...
     stale_decay_time_constant_s: 0.05  # ... then decay it to zero with this time constant, s

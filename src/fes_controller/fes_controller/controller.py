@@ -173,6 +173,35 @@ class MpcController:
                            consecutive_failures=self.consecutive_failures, result=result,
                            hip_error_rad=hip_ref0 - hip_now, knee_error_rad=knee_ref0 - x_arr[2])
 
+    def prepare(self, x_mech, w, reference, angle_max_rad):
+        """Solve the first problem ahead of time, committing nothing.
+
+        Before a trial starts (the leg held at its initial state, the gait's first window
+        known) the cold start's extra iterations can run while nothing moves; the plan is kept
+        as the warm start of the first :meth:`step`, which then costs one fast iteration.
+        Nothing is sent: the delay buffer and the activation estimate stay as they are.
+        Arguments as for :meth:`step`.
+
+        Returns
+        -------
+        SolveResult or None
+            The solve's result, None when it failed (the controller then stays cold).
+        """
+        data = ProblemData(x0=self.model_state(x_mech), past_excitation=self.past.copy(),
+                           w=np.asarray(w, dtype=float),
+                           reference=np.asarray(reference, dtype=float),
+                           angle_max_rad=tuple(float(v) for v in angle_max_rad))
+        try:
+            result = self.solver.solve(data, self.plan, self.x_plan, cold=True)
+        except Exception:  # noqa: B902 - a failed preparation only leaves the start cold
+            return None
+        if not (result.success and np.all(np.isfinite(result.excitation))):
+            return None
+        self.plan = np.clip(result.excitation, 0.0, 1.0)
+        self.x_plan = result.states if result.states.size else None
+        self.cold = False
+        return result
+
     def hold_zero(self, x_mech, w0, w1, status=STATUS_STALE_STATE, text='stale leg state'):
         """Command zero without solving (stale state, no reference); keeps the past consistent.
 

@@ -16,6 +16,14 @@ the leg state describes (its stamp), from the preview windows received
 time; the newest GaitReference alone is 0-10 ms (its period) plus transport delay off that
 instant, and a whole stall off after one, which costs degrees of tracking in stance. Stamps
 that are zero or more than 1 s from this node's clock are taken as the arrival time.
+
+Start of a trial: the first window of a playback may arrive ahead of its stamp (the gait
+player's ``lead_in_s``); the plant holds the leg until that stamp. Until the leg state reaches
+it the controller commands zero and solves the first problem once ahead of time
+(:meth:`fes_controller.controller.MpcController.prepare`: the cold start's extra iterations,
+30-80 ms on a loaded machine), so its first command is ready when the leg starts to move. A
+first command 100 ms late misses the knee extensor's pre-activation before weight acceptance
+and the knee collapses in the first stance (offline as in ROS).
 """
 
 import threading
@@ -37,6 +45,11 @@ from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescr
 
 from .controller import (MpcController, STATUS_NO_REFERENCE, STATUS_OK, STATUS_STALE_STATE)
 from .ocp import ControllerConfigError, MpcSettings
+
+
+# Stamps of one playback are 10 ms apart (scheduled, even after a stall of the player); a jump
+# this large starts a new trial.
+NEW_TRIAL_GAP_S = 0.2
 
 
 def _float_range(lo, hi):
@@ -131,6 +144,8 @@ class ControllerNode(Node):
         self._leg_stamp_s = None
         self._ref = None
         self._preview = GaitPreviewBuffer()
+        self._trial_start_s = None
+        self._new_trial = False
         self._last_w = np.zeros((2, 8))
         self._busy = threading.Event()
         self.ticks = 0
@@ -190,6 +205,9 @@ class ControllerNode(Node):
                 self.get_logger().warning(f'gait reference ignored: {exc}',
                                           throttle_duration_sec=1.0)
                 return
+            if latest is None or stamp < latest or stamp - latest > NEW_TRIAL_GAP_S:
+                self._trial_start_s = stamp
+                self._new_trial = True
             self._ref = msg
 
     def _on_tick(self):
@@ -219,6 +237,10 @@ class ControllerNode(Node):
         with self._lock:
             leg, leg_time, ref = self._leg, self._leg_time, self._ref
             leg_stamp = self._leg_stamp_s
+            trial_start = self._trial_start_s
+            new_trial, self._new_trial = self._new_trial, False
+        if new_trial and not self.core.cold:
+            self.core.reset()  # a new playback: forget the last trial's plan and commands
         now = time.monotonic()
         if leg is None or now - leg_time > self.state_timeout_s:
             age = 'no leg state yet' if leg is None else f'leg state {now - leg_time:.3f} s old'
@@ -235,13 +257,26 @@ class ControllerNode(Node):
             self._publish(step.excitation, leg, step.status, step.status_text)
             return
         s = self.core.settings
-        times = leg_stamp + s.step_s * np.arange(s.horizon_steps + 1)
+        waiting = trial_start is not None and leg_stamp < trial_start - 0.5 * s.step_s
+        times = (trial_start if waiting else leg_stamp) + s.step_s * np.arange(
+            s.horizon_steps + 1)
         with self._lock:
             w, r = self._preview.sample(times)
-        self._last_w = w[:2]
         x = self._x_mech(leg, w[0, 1])
         norms = (ref.hip_angle_max_rad or float(np.max(np.abs(r[:, 0]))) or 1.0,
                  ref.knee_angle_max_rad or float(np.max(np.abs(r[:, 1]))) or 1.0)
+        if waiting:
+            # The leg is held until the trial starts: prepare the first solve, command zero.
+            if self.core.cold:
+                result = self.core.prepare(x, w, r[1:], norms)
+                if result is not None:
+                    self.get_logger().info(
+                        f'first problem solved ahead of the trial start in '
+                        f'{result.solve_time_s * 1e3:.1f} ms')
+            self._publish(np.zeros(4), leg, STATUS_NO_REFERENCE,
+                          f'waiting for the trial start ({trial_start - leg_stamp:.3f} s)')
+            return
+        self._last_w = w[:2]
         step = self.core.step(x, w, r[1:], norms, r[0])
         self._publish(step.excitation, leg, step.status, step.status_text, step)
 

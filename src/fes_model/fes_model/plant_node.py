@@ -57,9 +57,11 @@ with one more than 1 s from this node's clock are taken as stamped on arrival.
 
 Hold until start (``hold_until_start``, default true): after start-up and after every reset
 the leg is held still (published, not integrated, simulation time stopped) until the trial
-starts with the first gait input or the first non-zero command; the requested hip angle is then
-re-applied relative to the trunk angle of that moment (the reset itself may come before any
-trunk angle is known).
+starts: at the stamp of the first gait input (a player with a lead-in sends its first window
+ahead of time, so the controller can prepare its first command while the leg is held), or with
+the first non-zero command. The requested hip angle is re-applied relative to the trunk angle
+of the first gait input as soon as it arrives (the reset itself may come before any trunk angle
+is known).
 
 Lock-step mode (``lock_step: true``): the plant advances by ``lock_step_period_s`` each time a
 command (excitation or stimulation) arrives and then publishes, so a state-triggered controller
@@ -249,6 +251,7 @@ class PlantNode(Node):
         self._gait_stale_warned = False
         self._held = False
         self._pending_reset = None
+        self._start_at_s = None
         self._reset_to(*self._initial)
 
         if mode == 'excitation':
@@ -335,20 +338,28 @@ class PlantNode(Node):
         self._w_time_s = self.plant.time_s
         self._gait_stale_warned = False
         if self._held:
-            self._release(stamp)
+            self._reanchor()
+            if self._start_at_s is None:
+                self._start_at_s = stamp
+            if self._start_at_s <= self._now_s():
+                self._release(self._start_at_s)
 
-    def _release(self, wall_s=None):
-        """End the hold: re-apply the requested joint angles with the current trunk angle.
-
-        The simulation time of this moment is tied to ``wall_s`` (the stamp of the gait input
-        that starts the trial; default now).
-        """
-        self._held = False
-        self._pacer.restart(self._now_s() if wall_s is None else wall_s, self.plant.time_s)
+    def _reanchor(self):
+        """Re-apply the requested joint angles of the pending reset with the known trunk."""
         if self._pending_reset is not None:
             x = self.plant.model.state_from_joint_angles(*self._pending_reset, self._current_w())
             self.plant.reset(x_mech=x, time_s=self.plant.time_s)
-            self._pending_reset = None
+
+    def _release(self, wall_s=None):
+        """End the hold; the simulation time of this moment is tied to ``wall_s``.
+
+        ``wall_s`` is the stamp of the gait input that starts the trial (default now).
+        """
+        self._held = False
+        self._start_at_s = None
+        self._pacer.restart(self._now_s() if wall_s is None else wall_s, self.plant.time_s)
+        self._reanchor()
+        self._pending_reset = None
         self.get_logger().info(f'trial start at t = {self.plant.time_s:.3f} s: simulating')
 
     def _gait_times(self, sim_times_s):
@@ -392,6 +403,7 @@ class PlantNode(Node):
         self._policy.clear()
         self._held = self._hold_until_start
         self._pending_reset = (hip, hip_vel, knee, knee_vel) if self._held else None
+        self._start_at_s = None
         self._pacer.restart()
 
     def _on_reset(self, request, response):
@@ -420,6 +432,8 @@ class PlantNode(Node):
                 self._publish(self._current_w())
             return
         duration = self._period_s
+        if self._held and self._start_at_s is not None and self._start_at_s <= self._now_s():
+            self._release(self._start_at_s)  # the first gait input came ahead of its time
         if self._held:
             pass
         elif self._catch_up:

@@ -12,6 +12,7 @@ talks to a real RehaStim2 (read the README's hardware section first).
 """
 
 import argparse
+import contextlib
 import datetime
 import json
 import os
@@ -20,12 +21,15 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
-
 from fes_tools import topics
 from fes_tools.launch import LaunchError, ProcessGroup, wait_for_nodes
 
 SUBJECTS = ('able_bodied', 'paraplegic_t10')
+# Niceness the loop's processes are started with (Linux: -20 highest .. 19 lowest). A wall-clock
+# control loop competing with batch work on a small machine stalls for 100-400 ms at the default
+# priority, and a stall in stance lets the knee collapse; ordinary real-time practice is to run
+# the loop above batch work. Without the permission (CAP_SYS_NICE) the loop runs unchanged.
+LOOP_NICENESS = -10
 
 
 def repo_root() -> Path:
@@ -47,6 +51,31 @@ def params_file(subject) -> Path:
 
 def _progress(msg):
     print(f'[demo] {msg}', flush=True)
+
+
+@contextlib.contextmanager
+def loop_priority(niceness):
+    """Start child processes inside the block at ``niceness`` (None: unchanged).
+
+    Linux keeps the niceness per thread and a child inherits the forking thread's, so the
+    calling thread is raised for the block and restored afterwards. Yields whether the
+    priority was raised (False without the permission, with a note on stdout).
+    """
+    if niceness is None:
+        yield False
+        return
+    before = os.getpriority(os.PRIO_PROCESS, 0)
+    try:
+        os.setpriority(os.PRIO_PROCESS, 0, int(niceness))
+    except OSError as err:
+        _progress(f'note: cannot raise the loop priority to niceness {niceness} ({err}); '
+                  'running at the default priority (a loaded machine may stall the loop)')
+        yield False
+        return
+    try:
+        yield True
+    finally:
+        os.setpriority(os.PRIO_PROCESS, 0, before)
 
 
 def _reset_plant(probe, trajectory, timeout_s=10.0):
@@ -79,7 +108,8 @@ class ClosedLoopRun:
     """
 
     def __init__(self, subject, run_dir, gait_bag, probe, transport='mock', serial_port='',
-                 preview_horizon_s=0.6, preview_step_s=None):
+                 preview_horizon_s=0.6, preview_step_s=None, niceness=LOOP_NICENESS,
+                 lead_in_s=0.5):
         from fes_tools.gait_data import load_reference_gait
 
         self.subject = subject
@@ -92,15 +122,27 @@ class ClosedLoopRun:
         self.transport = transport
         self.serial_port = serial_port
         self.preview_horizon_s = preview_horizon_s
-        # The preview at the gait's own sample spacing: plant and controller interpolate it at
-        # their own instants exactly as the offline loop interpolates the recording.
-        self.preview_step_s = (float(np.median(np.diff(self.trajectory.time_s)))
-                               if preview_step_s is None else float(preview_step_s))
+        # Plant and controller interpolate the preview at their own instants; at the player's
+        # default 20 ms spacing that tracks as well offline as the 10 ms recording itself, at
+        # half the message cost.
+        self.preview_step_s = preview_step_s
         self.group = ProcessGroup(self.run_dir / 'logs')
+        self.niceness = niceness
+        # The first gait window goes out this long before the trial starts at its stamp: the
+        # controller solves its first (cold) problem while the leg is held, so the first
+        # command is there when the leg moves (100 ms late, the knee collapses in stance).
+        self.lead_in_s = lead_in_s
         self.codes = {}
 
     def start(self):
         """Start the nodes and wait until they are up; reset the plant to the gait's start."""
+        with loop_priority(self.niceness):
+            self._start_nodes()
+        wait_for_nodes(self.probe, ['plant', 'stimulator_bridge', 'controller', 'recorder'],
+                       60.0, self.group)
+        _reset_plant(self.probe, self.trajectory)
+
+    def _start_nodes(self):
         group = self.group
         bridge_transport = 'mock' if self.transport == 'mock' else 'serial'
         bridge_args = ['--ros-args', '--params-file', self.params,
@@ -121,9 +163,6 @@ class ClosedLoopRun:
                          bridge_args)
         group.start_node('controller', 'fes_controller', 'controller',
                          ['--ros-args', '--params-file', self.params])
-        wait_for_nodes(self.probe, ['plant', 'stimulator_bridge', 'controller', 'recorder'],
-                       60.0, group)
-        _reset_plant(self.probe, self.trajectory)
 
     def play(self, on_tick=None):
         """Play the gait once (``gait_player``) and wait for its end.
@@ -132,10 +171,13 @@ class ClosedLoopRun:
         injecting a failure).
         """
         group = self.group
-        player = group.start_node('gait_player', 'fes_tools', 'gait_player', [
-            '--ros-args', '-p', f'bag:={self.gait_bag}', '-p', 'exit_at_end:=true',
-            '-p', f'preview_horizon_s:={self.preview_horizon_s}',
-            '-p', f'preview_step_s:={self.preview_step_s}'])
+        args = ['--ros-args', '-p', f'bag:={self.gait_bag}', '-p', 'exit_at_end:=true',
+                '-p', f'preview_horizon_s:={self.preview_horizon_s}',
+                '-p', f'lead_in_s:={float(self.lead_in_s)}']
+        if self.preview_step_s is not None:
+            args += ['-p', f'preview_step_s:={self.preview_step_s}']
+        with loop_priority(self.niceness):
+            player = group.start_node('gait_player', 'fes_tools', 'gait_player', args)
         start = time.monotonic()
         while player.alive():
             group.check_alive()
@@ -154,15 +196,19 @@ class ClosedLoopRun:
         return self.codes
 
 
-def run_subject(subject, run_dir, gait_bag, probe, transport='mock', serial_port=''):
+def run_subject(subject, run_dir, gait_bag, probe, transport='mock', serial_port='',
+                niceness=LOOP_NICENESS):
     """Run the closed loop for one subject; return the path of the recorded bag.
+
+    ``niceness`` is the priority the loop's processes start with (:func:`loop_priority`).
 
     Raises
     ------
     LaunchError
         When a node does not start, dies during the run or the recording is missing.
     """
-    run = ClosedLoopRun(subject, run_dir, gait_bag, probe, transport, serial_port)
+    run = ClosedLoopRun(subject, run_dir, gait_bag, probe, transport, serial_port,
+                        niceness=niceness)
     duration = run.trajectory.duration_s
 
     def progress(elapsed):
@@ -206,6 +252,9 @@ def main(argv=None) -> int:
     parser.add_argument('--gait-bag', default=None, help='gait bag (default: bags/reference_gait)')
     parser.add_argument('--runs-dir', default=str(repo_root() / 'runs'))
     parser.add_argument('--name', default=None, help='run name (default: date and time)')
+    parser.add_argument('--niceness', type=int, default=LOOP_NICENESS,
+                        help='niceness of the loop processes (-20..19, default '
+                             f'{LOOP_NICENESS}; raising needs CAP_SYS_NICE, else unchanged)')
     args = parser.parse_args(argv)
     if args.transport == 'serial' and not args.serial_port:
         parser.error('--transport serial needs --serial-port (e.g. /dev/ttyUSB0)')
@@ -228,7 +277,7 @@ def main(argv=None) -> int:
     try:
         for subject in args.subjects:
             bag = run_subject(subject, run_root / subject, gait_bag, probe, args.transport,
-                              args.serial_port)
+                              args.serial_port, niceness=args.niceness)
             _progress(f'{subject}: recorded {bag}; making the report')
             summaries[subject] = make_report(bag, run_root / subject, subject)
     except (LaunchError, FileNotFoundError) as err:

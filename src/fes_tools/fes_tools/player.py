@@ -415,12 +415,17 @@ def make_gait_player_node(params=None):
             self.wait_s = _declare(self, 'wait_for_subscribers_s', 0.0,
                                    'Wait up to this long for a subscriber, s')
             self.topic = _declare(self, 'topic', names.GAIT_REFERENCE, 'Output topic')
+            self.lead_in_s = _declare(self, 'lead_in_s', 0.0,
+                                      'Send the first window this long before its stamp, s '
+                                      '(0-5; the trial starts at the stamp)')
             if not 0.0 <= self.horizon_s <= 5.0:
                 raise BagError(f'preview_horizon_s {self.horizon_s} outside 0-5 s')
             if not 0.001 <= self.step_s <= 1.0:
                 raise BagError(f'preview_step_s {self.step_s} outside 0.001-1 s')
             if not 0.01 <= self.rate <= 100.0:
                 raise BagError(f'rate {self.rate} outside 0.01-100')
+            if not 0.0 <= self.lead_in_s <= 5.0:
+                raise BagError(f'lead_in_s {self.lead_in_s} outside 0-5 s')
             try:
                 self.traj = load_reference_gait(bag or default_gait_bag())
             except FileNotFoundError as err:
@@ -464,16 +469,28 @@ def make_gait_player_node(params=None):
                 cycle_start, period = cycle_window(self.traj)
                 t = t[(t >= cycle_start - 1e-9) & (t < cycle_start + period - 1e-9)]
             count = 0
-            start = time.perf_counter()
+            start = time.perf_counter() + self.lead_in_s
+            # Stamps are the scheduled time of sample[0] on the node's clock, not the time the
+            # publish happened to run: a late publish (loaded machine) still says which instant
+            # its window starts at, and consumers interpolate the preview at their own instants
+            # (fes_model.preview), so no busy wait for sub-millisecond timing is needed.
+            clock_start_ns = self.get_clock().now().nanoseconds + int(self.lead_in_s * 1e9)
+            if self.lead_in_s > 0.0:
+                # The first window ahead of its time: the trial starts at its stamp, and the
+                # controller can prepare its first command while the leg is still held.
+                msg = self.build(t[0])
+                msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(clock_start_ns, 10**9)
+                self.pub.publish(msg)
             while True:
                 t0 = t[0]
                 for ts in t:
                     target = start + (ts - t0) / self.rate
                     msg = self.build(ts)
-                    wait_until(target)
+                    wait_until(target, spin_s=0.0005)
                     if should_stop():
                         return count
-                    msg.header.stamp = self.get_clock().now().to_msg()
+                    stamp_ns = clock_start_ns + int(round((target - start) * 1e9))
+                    msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp_ns, 10**9)
                     self.stats.lateness_s.append(time.perf_counter() - target)
                     self.pub.publish(msg)
                     count += 1
@@ -502,6 +519,7 @@ ROS parameters (-p NAME:=VALUE):
   loop                    repeat the whole gait cycles (default false)
   exit_at_end             exit 0 after one pass (default true; ignored with loop)
   wait_for_subscribers_s  wait up to this long for a subscriber, s (default 0)
+  lead_in_s               send the first window this long before its stamp, s (default 0)
   topic                   output topic (default /fes/gait_reference)
 """
 

@@ -96,6 +96,13 @@ _LEG_FIELDS = ('hip_angle_rad', 'knee_angle_rad', 'hip_velocity_rad_s', 'knee_ve
                'hip_net_torque_nm', 'knee_net_torque_nm')
 
 
+LEAD_IN_TOLERANCE_NS = 5_000_000  # clocks of separate processes agree within this
+
+
+def _stamp_ns(msg):
+    return msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+
+
 def load_run(bag_path) -> RunData:
     """Read a recorded run bag into :class:`RunData`.
 
@@ -110,6 +117,12 @@ def load_run(bag_path) -> RunData:
     series = {t: [] for t in RUN_TOPICS}
     for raw, msg in decode_messages(bag_path, topics=present):
         series[raw.topic].append((raw.log_time_ns, msg))
+    # A gait player with a lead-in sends its first window ahead of its stamp (the trial starts
+    # at the stamp; the leg is held until then): such announcements are not part of the played
+    # trial, which starts with the first window recorded at or after its stamp.
+    played = [(ns, m) for ns, m in series[topics.GAIT_REFERENCE]
+              if ns >= _stamp_ns(m) - LEAD_IN_TOLERANCE_NS or _stamp_ns(m) == 0]
+    series[topics.GAIT_REFERENCE] = played
     t0 = series[topics.GAIT_REFERENCE][0][0] if series[topics.GAIT_REFERENCE] else 0
 
     def times(topic):
