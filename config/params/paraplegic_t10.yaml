@@ -21,6 +21,7 @@ plant:
     real_time_factor: 1.0              # simulated s per wall s of the tick timer
     hold_until_start: true             # leg held after start/reset until gait or command
     catch_up: true                     # keep pace with the wall clock after late ticks
+    max_catch_up_s: 0.05               # longer lags (the machine stalled) are waited out, s
     lock_step: false                   # advance lock_step_period_s per command instead
     lock_step_period_s: 0.02           # s
 

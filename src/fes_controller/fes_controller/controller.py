@@ -202,6 +202,33 @@ class MpcController:
         self.cold = False
         return result
 
+    def elapse(self, n_steps, x_mech, w0, w1):
+        """Account for ``n_steps`` control steps that passed without a new command.
+
+        The last command stayed in force (the stimulator and the plant hold it): it is pushed
+        to the delay buffer once per step, the activation estimate advances, and the plan and
+        its states shift, so the next :meth:`step` starts from a warm start that matches the
+        time that really passed. Without this a step that comes late (a loaded machine) would
+        treat 40 or 60 ms as 20 ms, and the real-time iteration's single Gauss-Newton step
+        would start from a plan that no longer fits the state.
+
+        Parameters
+        ----------
+        n_steps : int
+            Whole control steps that passed (0: nothing to do).
+        x_mech : array_like (4,)
+            Mechanical state (for the activation estimate's integration).
+        w0, w1 : array_like (8,)
+            Gait inputs at the start and end of a step.
+        """
+        command = self.past[:, -1].copy()
+        for _ in range(max(0, int(n_steps))):
+            self._advance(np.asarray(x_mech, float), np.asarray(w0, float),
+                          np.asarray(w1, float), command)
+            self.plan = shift(self.plan)
+            if self.x_plan is not None:
+                self.x_plan = shift(self.x_plan)
+
     def hold_zero(self, x_mech, w0, w1, status=STATUS_STALE_STATE, text='stale leg state'):
         """Command zero without solving (stale state, no reference); keeps the past consistent.
 

@@ -143,9 +143,11 @@ class ControllerNode(Node):
         self._leg_time = None
         self._leg_stamp_s = None
         self._ref = None
-        self._preview = GaitPreviewBuffer()
+        self._preview = GaitPreviewBuffer(max_messages=256)  # 2.5 s of windows at 100 Hz
         self._trial_start_s = None
         self._new_trial = False
+        self._slot = None
+        self._last_command = np.zeros(4)
         self._last_w = np.zeros((2, 8))
         self._busy = threading.Event()
         self.ticks = 0
@@ -239,8 +241,10 @@ class ControllerNode(Node):
             leg_stamp = self._leg_stamp_s
             trial_start = self._trial_start_s
             new_trial, self._new_trial = self._new_trial, False
-        if new_trial and not self.core.cold:
-            self.core.reset()  # a new playback: forget the last trial's plan and commands
+        if new_trial:
+            self._slot = None
+            if not self.core.cold:
+                self.core.reset()  # a new playback: forget the last trial's plan and commands
         now = time.monotonic()
         if leg is None or now - leg_time > self.state_timeout_s:
             age = 'no leg state yet' if leg is None else f'leg state {now - leg_time:.3f} s old'
@@ -248,12 +252,16 @@ class ControllerNode(Node):
             step = self.core.hold_zero(x, self._last_w[0], self._last_w[1], STATUS_STALE_STATE,
                                        f'stale state ({age} > {self.state_timeout_s} s): '
                                        'zero excitation')
+            self._slot = None
+            self._last_command = np.zeros(4)
             self._publish(step.excitation, leg, step.status, step.status_text)
             return
         if ref is None or len(ref.sample) == 0:
             x = self._x_mech(leg, 0.0)
             step = self.core.hold_zero(x, self._last_w[0], self._last_w[1], STATUS_NO_REFERENCE,
                                        'no gait reference yet: zero excitation')
+            self._slot = None
+            self._last_command = np.zeros(4)
             self._publish(step.excitation, leg, step.status, step.status_text)
             return
         s = self.core.settings
@@ -277,7 +285,19 @@ class ControllerNode(Node):
                           f'waiting for the trial start ({trial_start - leg_stamp:.3f} s)')
             return
         self._last_w = w[:2]
+        # Control instants on the grid of step_s from the trial start, by the leg state's
+        # stamp: the delay buffer and the warm start advance by the steps that really passed.
+        slot = int(round((leg_stamp - (trial_start or 0.0)) / s.step_s))
+        if self._slot is not None:
+            gap = slot - self._slot
+            if gap <= 0:  # this control instant is already served (timer jitter)
+                self._publish(self._last_command, leg, STATUS_OK,
+                              'command of this control instant repeated')
+                return
+            self.core.elapse(gap - 1, x, w[0], w[1])
+        self._slot = slot
         step = self.core.step(x, w, r[1:], norms, r[0])
+        self._last_command = np.asarray(step.excitation, dtype=float).copy()
         self._publish(step.excitation, leg, step.status, step.status_text, step)
 
     @staticmethod

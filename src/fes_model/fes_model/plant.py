@@ -527,6 +527,21 @@ class RealTimePacer:
             return None
         return self._origin[0] + (float(sim_s) - self._origin[1]) / self.real_time_factor
 
+    def lag_s(self, wall_s, sim_s):
+        """Return the simulation time still to advance for ``sim_s`` to reach ``wall_s``.
+
+        Sets the origin on first use (lag 0 then); negative when the simulation is ahead.
+        """
+        if self._origin is None:
+            self._origin = (float(wall_s), float(sim_s))
+        return self._origin[1] + (wall_s - self._origin[0]) * self.real_time_factor - sim_s
+
+    def drop_lag(self, wall_s, sim_s):
+        """Forget the lag: tie ``sim_s`` to ``wall_s``; return the lag dropped, s."""
+        dropped = self.lag_s(wall_s, sim_s)
+        self._origin = (float(wall_s), float(sim_s))
+        return dropped
+
     def duration(self, wall_s, sim_s):
         """Return ``(simulation time to advance this tick, lag dropped in s or 0)``."""
         if self._origin is None:

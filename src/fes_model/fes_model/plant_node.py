@@ -39,10 +39,15 @@ Stale or missing input (the documented policy)
   initial state; the node never crashes on input.
 
 Each timer tick advances the plant by ``1 / publish_rate_hz`` of simulation time. With
-``catch_up`` (default) a tick that comes late (loaded machine) advances by the lag instead, at
-most ``max_catch_up_s`` (a longer lag is dropped and logged), so the simulated person keeps
-pace with the wall-clock gait player and controller; set ``catch_up: false`` for exactly one
-period per tick (deterministic for the same sequence of inputs per tick), or use lock-step mode.
+``catch_up`` (default, real time) each tick advances exactly to the wall clock instead (a late
+tick, on a loaded machine, by the whole lag up to ``max_catch_up_s``; a longer lag means the
+whole machine stalled, every process of the loop with it, and is waited out: the simulated
+person pauses too and its gait time runs that much behind the player's clock, up to 0.5 s,
+beyond which its gait inputs skip ahead with a warning), and a command advances the simulation
+to its arrival before it takes effect, so the simulated person keeps pace with the wall-clock
+gait player and controller and commands act when they arrive, not at the next tick; set
+``catch_up: false`` for exactly one period per tick (deterministic for the same sequence of
+inputs per tick), or use lock-step mode.
 
 Time alignment of the gait inputs (wall-clock mode): the simulation time is tied to the clock
 of the gait messages' stamps at the trial start (the stamp of the first gait input), and every
@@ -95,6 +100,10 @@ from fes_model.profile import ProfileError, load_profile
 from fes_model.recruitment import excitation_from_stimulation
 
 INPUT_MODES = ('excitation', 'stimulation')
+# Gait previews kept (2.5 s at 100 Hz): the plant's gait time may run behind the newest window
+# by the stalls it waited out, at most MAX_GAIT_LAG_S.
+PREVIEW_HISTORY = 256
+MAX_GAIT_LAG_S = 0.5
 GRF_POINTS = ('world', 'body_fixed')
 
 
@@ -229,9 +238,9 @@ class PlantNode(Node):
                 'Simulated seconds per wall second of the tick timer (and playback rate '
                 'assumed for the gait previews)', 0.01, 100.0, True)).value
         max_catch_up = self.declare_parameter(
-            'max_catch_up_s', 0.5, _float_descriptor(
-                'Longest lag a late tick catches up in one go, s (a longer one is dropped)',
-                0.0, 5.0, True)).value
+            'max_catch_up_s', 0.05, _float_descriptor(
+                'Longest lag a late tick catches up, s; a longer one (the whole machine stalled) '
+                'is waited out: the simulation pauses with the loop', 0.0, 5.0, True)).value
         if self._grf_point not in GRF_POINTS:
             raise ValueError(f'parameter grf_point = {self._grf_point!r} is invalid; use one '
                              'of: ' + ', '.join(GRF_POINTS))
@@ -244,7 +253,8 @@ class PlantNode(Node):
         self._period_s = 1.0 / publish_rate
         self._policy = StaleInputPolicy(timeout, decay)
         self._pacer = RealTimePacer(self._period_s, rtf, max_catch_up)
-        self._preview = GaitPreviewBuffer(time_scale=rtf)
+        self._preview = GaitPreviewBuffer(max_messages=PREVIEW_HISTORY, time_scale=rtf)
+        self._gait_origin = None
         self._w = np.zeros(NW)
         self._w_time_s = None
         self._stale_warned = False
@@ -289,6 +299,7 @@ class PlantNode(Node):
 
     def _on_excitation(self, msg):
         raw = np.asarray(msg.excitation, dtype=float)
+        self._sync_before_command()
         n_bad = self._policy.update(raw, self.plant.time_s)
         if n_bad:
             self.get_logger().warning(
@@ -305,6 +316,7 @@ class PlantNode(Node):
         u, problems = stimulation_to_excitation(msg, self.profile)
         for problem in problems:
             self.get_logger().warning(problem, throttle_duration_sec=1.0)
+        self._sync_before_command()
         self._policy.update(u, self.plant.time_s)
         self._stale_warned = False
         self._after_command(u)
@@ -357,7 +369,9 @@ class PlantNode(Node):
         """
         self._held = False
         self._start_at_s = None
-        self._pacer.restart(self._now_s() if wall_s is None else wall_s, self.plant.time_s)
+        wall_s = self._now_s() if wall_s is None else wall_s
+        self._pacer.restart(wall_s, self.plant.time_s)
+        self._gait_origin = (wall_s, self.plant.time_s)
         self._reanchor()
         self._pending_reset = None
         self.get_logger().info(f'trial start at t = {self.plant.time_s:.3f} s: simulating')
@@ -365,7 +379,7 @@ class PlantNode(Node):
     def _gait_times(self, sim_times_s):
         """Clock times (of the gait stamps) of simulation times; the newest stamp if untied."""
         sim_times_s = np.atleast_1d(np.asarray(sim_times_s, dtype=float))
-        origin = None if self._lock_step else self._pacer.origin
+        origin = None if self._lock_step else self._gait_origin
         if origin is None:
             return np.full(sim_times_s.shape, self._preview.latest_stamp_s)
         return origin[0] + (sim_times_s - origin[1]) / self._pacer.real_time_factor
@@ -437,17 +451,49 @@ class PlantNode(Node):
         if self._held:
             pass
         elif self._catch_up:
-            duration, dropped = self._pacer.duration(self._now_s(), self.plant.time_s)
-            if dropped > 0.0:
-                self.get_logger().warning(
-                    f'plant fell {dropped:.3f} s behind the wall clock (machine overloaded); '
-                    'that lag is dropped', throttle_duration_sec=1.0)
+            duration = self._lag_to_now()
         self._advance(duration)
+
+    def _lag_to_now(self):
+        """Return the simulation time to advance to reach the wall clock now (real time).
+
+        A lag beyond ``max_catch_up_s`` is dropped (logged) down to one period.
+        """
+        now, sim = self._now_s(), self.plant.time_s
+        lag = self._pacer.lag_s(now, sim)
+        if lag > self._pacer.max_catch_up_s:
+            # The machine stalled (a virtual machine's vCPU paused, every process of the loop
+            # with it): the simulated person waits too, as the gait player's previews and the
+            # stamps let it. Its gait time then runs behind the wall clock by what was dropped.
+            self._pacer.drop_lag(now, sim)
+            lag = 0.0
+            behind = now - float(self._gait_times(sim)[0])
+            if behind > MAX_GAIT_LAG_S:
+                self._gait_origin = (now, sim)
+                self.get_logger().warning(
+                    f'plant fell {behind:.3f} s behind the gait player (machine overloaded): '
+                    'its gait inputs skip ahead', throttle_duration_sec=1.0)
+        return max(lag, 0.0)
+
+    def _sync_before_command(self):
+        """Advance to now with the previous command, so a new one acts from its arrival.
+
+        Without this a command would wait for the next tick (up to one period late).
+        """
+        if self._held or self._lock_step or not self._catch_up or self._pacer.origin is None:
+            return
+        duration = self._lag_to_now()
+        if duration > 0.0:
+            self._simulate(duration)
 
     def _advance(self, duration_s):
         if self._held:
             self._publish(self._current_w())
             return
+        self._simulate(duration_s)
+        self._publish(self._current_w())
+
+    def _simulate(self, duration_s):
         t = self.plant.time_s
         if self._policy.is_stale(t) and self._policy.age_s(t) < math.inf \
                 and not self._stale_warned:
@@ -459,7 +505,6 @@ class PlantNode(Node):
         except FloatingPointError as exc:
             self.get_logger().error(f'{exc}; resetting the plant to its initial state')
             self._reset_to(*self._initial)
-        self._publish(self._current_w())
 
     def _publish(self, w):
         if not self.context.ok():
@@ -473,7 +518,7 @@ class PlantNode(Node):
             self._clock_pub.publish(clock)
         if self._clock_pub is not None:
             stamp = clock.clock
-        elif not self._held and not self._lock_step and self._pacer.origin is not None:
+        elif not self._held and not self._lock_step and self._gait_origin is not None:
             # The instant the state describes, on the clock of the gait stamps.
             wall = float(self._gait_times(out['time_s'])[0])
             sec = int(math.floor(wall))

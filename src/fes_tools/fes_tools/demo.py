@@ -30,6 +30,11 @@ SUBJECTS = ('able_bodied', 'paraplegic_t10')
 # priority, and a stall in stance lets the knee collapse; ordinary real-time practice is to run
 # the loop above batch work. Without the permission (CAP_SYS_NICE) the loop runs unchanged.
 LOOP_NICENESS = -10
+# Round-robin real-time priority (1-99, 0: none) tried first: on a machine whose cores are kept
+# busy by other work even niceness -10 left 100 ms gaps in the plant's and the controller's
+# timing; real-time scheduling is what control loops on Linux use. The kernel's real-time
+# throttling keeps 5 % of the CPU for other work whatever the loop does.
+LOOP_RT_PRIORITY = 10
 
 
 def repo_root() -> Path:
@@ -54,28 +59,39 @@ def _progress(msg):
 
 
 @contextlib.contextmanager
-def loop_priority(niceness):
-    """Start child processes inside the block at ``niceness`` (None: unchanged).
+def loop_priority(niceness, rt_priority=0):
+    """Start child processes inside the block at a raised priority.
 
-    Linux keeps the niceness per thread and a child inherits the forking thread's, so the
-    calling thread is raised for the block and restored afterwards. Yields whether the
-    priority was raised (False without the permission, with a note on stdout).
+    ``rt_priority`` > 0 tries round-robin real-time scheduling at that priority; otherwise, or
+    when that is not permitted, ``niceness`` (None: unchanged). Linux keeps both per thread and
+    a child inherits the forking thread's, so the calling thread is raised for the block and
+    restored afterwards. Yields what was applied: 'realtime', 'nice' or None (no permission,
+    with a note on stdout).
     """
-    if niceness is None:
-        yield False
-        return
-    before = os.getpriority(os.PRIO_PROCESS, 0)
+    applied = None
+    before_nice = os.getpriority(os.PRIO_PROCESS, 0)
+    before_policy = os.sched_getscheduler(0)
+    before_param = os.sched_getparam(0)
+    if rt_priority and hasattr(os, 'SCHED_RR'):
+        try:
+            os.sched_setscheduler(0, os.SCHED_RR, os.sched_param(int(rt_priority)))
+            applied = 'realtime'
+        except OSError:
+            pass
+    if applied is None and niceness is not None:
+        try:
+            os.setpriority(os.PRIO_PROCESS, 0, int(niceness))
+            applied = 'nice'
+        except OSError as err:
+            _progress(f'note: cannot raise the loop priority ({err}); running at the default '
+                      'priority (a loaded machine may stall the loop)')
     try:
-        os.setpriority(os.PRIO_PROCESS, 0, int(niceness))
-    except OSError as err:
-        _progress(f'note: cannot raise the loop priority to niceness {niceness} ({err}); '
-                  'running at the default priority (a loaded machine may stall the loop)')
-        yield False
-        return
-    try:
-        yield True
+        yield applied
     finally:
-        os.setpriority(os.PRIO_PROCESS, 0, before)
+        if applied == 'realtime':
+            os.sched_setscheduler(0, before_policy, before_param)
+        elif applied == 'nice':
+            os.setpriority(os.PRIO_PROCESS, 0, before_nice)
 
 
 def _reset_plant(probe, trajectory, timeout_s=10.0):
@@ -109,7 +125,7 @@ class ClosedLoopRun:
 
     def __init__(self, subject, run_dir, gait_bag, probe, transport='mock', serial_port='',
                  preview_horizon_s=0.6, preview_step_s=None, niceness=LOOP_NICENESS,
-                 lead_in_s=0.5):
+                 lead_in_s=0.5, rt_priority=LOOP_RT_PRIORITY):
         from fes_tools.gait_data import load_reference_gait
 
         self.subject = subject
@@ -128,6 +144,7 @@ class ClosedLoopRun:
         self.preview_step_s = preview_step_s
         self.group = ProcessGroup(self.run_dir / 'logs')
         self.niceness = niceness
+        self.rt_priority = rt_priority
         # The first gait window goes out this long before the trial starts at its stamp: the
         # controller solves its first (cold) problem while the leg is held, so the first
         # command is there when the leg moves (100 ms late, the knee collapses in stance).
@@ -136,7 +153,7 @@ class ClosedLoopRun:
 
     def start(self):
         """Start the nodes and wait until they are up; reset the plant to the gait's start."""
-        with loop_priority(self.niceness):
+        with loop_priority(self.niceness, self.rt_priority):
             self._start_nodes()
         wait_for_nodes(self.probe, ['plant', 'stimulator_bridge', 'controller', 'recorder'],
                        60.0, self.group)
@@ -176,7 +193,7 @@ class ClosedLoopRun:
                 '-p', f'lead_in_s:={float(self.lead_in_s)}']
         if self.preview_step_s is not None:
             args += ['-p', f'preview_step_s:={self.preview_step_s}']
-        with loop_priority(self.niceness):
+        with loop_priority(self.niceness, self.rt_priority):
             player = group.start_node('gait_player', 'fes_tools', 'gait_player', args)
         start = time.monotonic()
         while player.alive():
@@ -197,10 +214,11 @@ class ClosedLoopRun:
 
 
 def run_subject(subject, run_dir, gait_bag, probe, transport='mock', serial_port='',
-                niceness=LOOP_NICENESS):
+                niceness=LOOP_NICENESS, rt_priority=LOOP_RT_PRIORITY):
     """Run the closed loop for one subject; return the path of the recorded bag.
 
-    ``niceness`` is the priority the loop's processes start with (:func:`loop_priority`).
+    ``niceness`` and ``rt_priority`` are the priority the loop's processes start with
+    (:func:`loop_priority`).
 
     Raises
     ------
@@ -208,7 +226,7 @@ def run_subject(subject, run_dir, gait_bag, probe, transport='mock', serial_port
         When a node does not start, dies during the run or the recording is missing.
     """
     run = ClosedLoopRun(subject, run_dir, gait_bag, probe, transport, serial_port,
-                        niceness=niceness)
+                        niceness=niceness, rt_priority=rt_priority)
     duration = run.trajectory.duration_s
 
     def progress(elapsed):
@@ -255,6 +273,9 @@ def main(argv=None) -> int:
     parser.add_argument('--niceness', type=int, default=LOOP_NICENESS,
                         help='niceness of the loop processes (-20..19, default '
                              f'{LOOP_NICENESS}; raising needs CAP_SYS_NICE, else unchanged)')
+    parser.add_argument('--rt-priority', type=int, default=LOOP_RT_PRIORITY,
+                        help='round-robin real-time priority of the loop processes (1-99, 0: '
+                             f'none; default {LOOP_RT_PRIORITY}; tried before --niceness)')
     args = parser.parse_args(argv)
     if args.transport == 'serial' and not args.serial_port:
         parser.error('--transport serial needs --serial-port (e.g. /dev/ttyUSB0)')
@@ -277,7 +298,8 @@ def main(argv=None) -> int:
     try:
         for subject in args.subjects:
             bag = run_subject(subject, run_root / subject, gait_bag, probe, args.transport,
-                              args.serial_port, niceness=args.niceness)
+                              args.serial_port, niceness=args.niceness,
+                              rt_priority=args.rt_priority)
             _progress(f'{subject}: recorded {bag}; making the report')
             summaries[subject] = make_report(bag, run_root / subject, subject)
     except (LaunchError, FileNotFoundError) as err:

@@ -103,6 +103,23 @@ def _stamp_ns(msg):
     return msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
 
 
+# Topics whose header stamp is the instant the message describes (the gait player stamps each
+# window with the scheduled time of its first sample, the plant each leg state with the
+# simulated instant): their time base is the stamp, so a recorder descheduled on a loaded
+# machine does not shift the desired against the actual angles. Other topics: the log time.
+STAMPED_TOPICS = (topics.GAIT_REFERENCE, topics.LEG_STATE)
+STAMP_TOLERANCE_NS = 1_000_000_000
+
+
+def _event_ns(log_ns, msg, topic):
+    """Time of a recorded message: its stamp for STAMPED_TOPICS when plausible, else log time."""
+    if topic in STAMPED_TOPICS:
+        stamp = _stamp_ns(msg)
+        if stamp and abs(stamp - log_ns) < STAMP_TOLERANCE_NS:
+            return stamp
+    return log_ns
+
+
 def load_run(bag_path) -> RunData:
     """Read a recorded run bag into :class:`RunData`.
 
@@ -123,10 +140,10 @@ def load_run(bag_path) -> RunData:
     played = [(ns, m) for ns, m in series[topics.GAIT_REFERENCE]
               if ns >= _stamp_ns(m) - LEAD_IN_TOLERANCE_NS or _stamp_ns(m) == 0]
     series[topics.GAIT_REFERENCE] = played
-    t0 = series[topics.GAIT_REFERENCE][0][0] if series[topics.GAIT_REFERENCE] else 0
+    t0 = _event_ns(*played[0], topics.GAIT_REFERENCE) if played else 0
 
     def times(topic):
-        return np.array([(ns - t0) * 1e-9 for ns, _ in series[topic]])
+        return np.array([(_event_ns(ns, m, topic) - t0) * 1e-9 for ns, m in series[topic]])
 
     ref_msgs = [m for _, m in series[topics.GAIT_REFERENCE]]
     ref = {name: np.array([getattr(m.sample[0], name) if m.sample else 0.0 for m in ref_msgs])
