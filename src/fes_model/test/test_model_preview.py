@@ -126,3 +126,9 @@ def test_pacer_origin_ties_simulation_to_a_stamp():
     # The first tick comes 12 ms after the stamp: it catches up the whole delay.
     step, dropped = pacer.duration(100.012, 2.0)
     assert step == pytest.approx(0.017) and dropped == 0.0
+    # Exact lag to the wall clock, negative when ahead; dropping it re-ties the two.
+    assert pacer.lag_s(100.3, 2.1) == pytest.approx(0.2)
+    assert pacer.lag_s(100.3, 2.4) == pytest.approx(-0.1)
+    assert pacer.drop_lag(100.3, 2.1) == pytest.approx(0.2)
+    assert pacer.lag_s(100.3, 2.1) == pytest.approx(0.0)
+    assert pacer.wall_time(2.2) == pytest.approx(100.4)
