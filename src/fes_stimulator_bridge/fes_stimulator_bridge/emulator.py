@@ -4,7 +4,7 @@ Command line (console script ``sciencemode2_emulator``, or ``python -m
 fes_stimulator_bridge.emulator``)::
 
     sciencemode2_emulator [--link /tmp/rehastim2] [--fault FAULT --fault-after-s S]
-                          [--vanish-after-s S] [--duration-s S]
+                          [--vanish-after-s S] [--duration-s S] [--normal-priority]
 
 The **first line on stdout is the pty slave path** (flushed at once); with ``--link PATH`` a
 symbolic link PATH to the slave is also created (and removed at exit). Point the bridge's
@@ -131,6 +131,32 @@ class Emulator:
             os.unlink(self.link_path)
 
 
+def raise_priority() -> str:
+    """Give this process (and threads started later) a real-time or raised priority.
+
+    A RehaStim2 has its own processor and answers within 100 ms whatever the PC does; an
+    emulator sharing a loaded PC with the bridge and the rest of the loop may not be scheduled
+    for longer than that, and its late answers then are (correctly) missing-ack faults of the
+    bridge. Lowest round-robin real-time priority if allowed, else nice -10, else unchanged;
+    the emulator sleeps between packets, so this costs the other processes next to nothing.
+
+    Returns
+    -------
+    str
+        What was obtained, for the log.
+    """
+    try:
+        os.sched_setscheduler(0, os.SCHED_RR, os.sched_param(1))
+        return 'real-time round robin, priority 1'
+    except (OSError, AttributeError):
+        pass
+    try:
+        os.nice(-10)
+        return f'nice {os.nice(0)}'
+    except OSError:
+        return 'normal (no permission to raise it)'
+
+
 def main(argv: Optional[List[str]] = None) -> int:
     """Run the emulator until SIGINT/SIGTERM; print the pty slave path first."""
     parser = argparse.ArgumentParser(description='RehaStim2 ScienceMode2 emulator on a pty')
@@ -142,9 +168,13 @@ def main(argv: Optional[List[str]] = None) -> int:
                         help='close the pty after this many seconds (device disappears)')
     parser.add_argument('--duration-s', type=float, default=None,
                         help='exit after this many seconds')
+    parser.add_argument('--normal-priority', action='store_true',
+                        help='do not raise the scheduling priority (see raise_priority)')
     args = parser.parse_args(argv)
     if args.fault_after_s < 0:
         parser.error('--fault-after-s must not be negative')
+    if not args.normal_priority:
+        print(f'scheduling: {raise_priority()}', file=sys.stderr, flush=True)
     emu = Emulator(args.link)
     stop = threading.Event()
 
