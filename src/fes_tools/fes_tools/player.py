@@ -473,7 +473,7 @@ def make_gait_player_node(params=None):
             # Stamps are the scheduled time of sample[0] on the node's clock, not the time the
             # publish happened to run: a late publish (loaded machine) still says which instant
             # its window starts at, and consumers interpolate the preview at their own instants
-            # (fes_model.preview), so no busy wait for sub-millisecond timing is needed.
+            # (fes_model.preview).
             clock_start_ns = self.get_clock().now().nanoseconds + int(self.lead_in_s * 1e9)
             if self.lead_in_s > 0.0:
                 # The first window ahead of its time: the trial starts at its stamp, and the
@@ -486,7 +486,7 @@ def make_gait_player_node(params=None):
                 for ts in t:
                     target = start + (ts - t0) / self.rate
                     msg = self.build(ts)
-                    wait_until(target, spin_s=0.0005)
+                    wait_until(target)
                     if should_stop():
                         return count
                     stamp_ns = clock_start_ns + int(round((target - start) * 1e9))
