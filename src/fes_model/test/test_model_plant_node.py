@@ -237,3 +237,37 @@ def test_lock_step_matches_offline_plant(probe):
     finally:
         code = _stop(proc)
     assert code == 0
+
+
+def test_trial_starts_at_the_first_gait_stamp_and_inputs_follow_the_preview(probe):
+    """A window sent ahead holds the leg until its stamp; then w is taken at each instant."""
+    proc = _start('-p', 'publish_rate_hz:=100.0', '-p', 'initial_hip_angle_rad:=0.3')
+    try:
+        got = _Collector(probe)
+        gait_pub = probe.create_publisher(GaitReference, topics.GAIT_REFERENCE,
+                                          qos.REFERENCE_QOS)
+        assert wait_for_subscribers(gait_pub, probe, timeout_s=20.0)
+        assert wait_until(lambda: len(got.states) > 0, 10.0, probe)
+        start_ns = probe.get_clock().now().nanoseconds + 400_000_000
+        ref = GaitReference(preview_step_s=0.02)
+        ref.header.stamp.sec, ref.header.stamp.nanosec = divmod(start_ns, 10**9)
+        # The trunk leans at 0.5 rad/s over the window: w must follow it between messages.
+        ref.sample = [GaitSample(time_from_stamp_s=0.02 * k, trunk_angle_rad=0.1 + 0.01 * k,
+                                 hip_angle_rad=0.3, knee_angle_rad=0.2) for k in range(31)]
+        gait_pub.publish(ref)
+        _spin_for(probe, 0.7)
+
+        def stamp_ns(m):
+            return m.header.stamp.sec * 10**9 + m.header.stamp.nanosec
+        held = [m for _, m in got.states if stamp_ns(m) < start_ns - 5_000_000]
+        moving = [m for _, m in got.states if stamp_ns(m) >= start_ns]
+        anchored = [m for m in held if m.trunk_angle_rad == pytest.approx(0.1)]
+        assert len(anchored) >= 10, 'the leg was not held until the stamp of the first window'
+        assert all(m.hip_angle_rad == pytest.approx(0.3) for m in anchored)
+        assert len(moving) >= 10
+        for m in moving:
+            t = (stamp_ns(m) - start_ns) * 1e-9
+            assert m.trunk_angle_rad == pytest.approx(0.1 + 0.5 * t, abs=1e-6)
+    finally:
+        code = _stop(proc)
+    assert code == 0
