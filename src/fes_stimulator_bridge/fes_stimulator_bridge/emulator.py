@@ -137,8 +137,9 @@ def raise_priority() -> str:
     A RehaStim2 has its own processor and answers within 100 ms whatever the PC does; an
     emulator sharing a loaded PC with the bridge and the rest of the loop may not be scheduled
     for longer than that, and its late answers then are (correctly) missing-ack faults of the
-    bridge. Lowest round-robin real-time priority if allowed, else nice -10, else unchanged;
-    the emulator sleeps between packets, so this costs the other processes next to nothing.
+    bridge. An inherited real-time priority is kept (never lowered); else the lowest
+    round-robin real-time priority if allowed, else nice -10, else unchanged. The emulator
+    sleeps between packets, so this costs the other processes next to nothing.
 
     Returns
     -------
@@ -146,6 +147,9 @@ def raise_priority() -> str:
         What was obtained, for the log.
     """
     try:
+        policy = os.sched_getscheduler(0)
+        if policy in (os.SCHED_RR, os.SCHED_FIFO):  # inherited (the demo's loop priority)
+            return f'real-time (inherited), priority {os.sched_getparam(0).sched_priority}'
         os.sched_setscheduler(0, os.SCHED_RR, os.sched_param(1))
         return 'real-time round robin, priority 1'
     except (OSError, AttributeError):
