@@ -5,6 +5,12 @@ pyserial's ``Serial.write`` raised ``Write timeout`` after ``os.write`` had alre
 byte (the thread was descheduled for more than the 100 ms time-out), and an ack sitting unparsed
 in the driver's buffer while the reader thread waited for the CPU was taken for a missing ack.
 Either latched a fault, the keep-alive stopped, and the stop at exit was skipped.
+
+The link- and transport-level tests reproduce both deterministically (they fail on the previous
+transport). The node-level tests run the bridge under a moderate load and check the behaviour
+end to end; heavier artificial GIL load makes the previous transport fail them too, but also
+starves every thread of the process for over 1.2 s at times (then the device watchdog rightly
+resets), so they are kept at a load where only a defect fails them.
 """
 
 import os
@@ -307,7 +313,7 @@ def test_node_delivers_continuously_under_load_and_cleanup_stops_the_device(tmp_
         while not matched() and time.monotonic() < end:
             executor.spin_once(timeout_sec=0.01)
         assert matched(), 'the bridge never subscribed'
-        with Load(threads=1, processes=1, switch_interval_s=0.06):
+        with Load(threads=1, processes=1):
             # At least 4 s, longer (up to 12 s) until 25 excitations went over the serial path.
             sent, start = 0, time.monotonic()
             while (time.monotonic() - start < 4.0 or node.core.commands_received < 25) \
