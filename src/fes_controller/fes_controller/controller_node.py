@@ -2,8 +2,11 @@
 
 Subscribes to the leg state and the gait reference (with its preview window), publishes
 MuscleExcitation at ``control_rate_hz`` (COMMAND_QOS) and ControllerDiagnostics. The solve
-runs in a worker thread, so the executor keeps receiving messages while it runs; the timer
-only wakes the worker, which takes the newest inputs. The executor is single-threaded: it
+runs in a worker thread, so the executor keeps receiving messages while it runs. During a
+trial the first leg state of each control instant (the ``step_s`` grid from the trial start, by
+stamp) wakes the worker, so the state is fresh and the steps regular; before the trial, or when
+the plant falls silent, the timer wakes it. The worker takes the newest inputs. The executor
+is single-threaded: it
 sleeps in rcl_wait (GIL released) between messages; with rclpy's MultiThreadedExecutor the
 solve competed for the GIL with the executor's spinning and the rate fell to 10-15 Hz. A leg
 state older than ``state_timeout_s`` stops commanding (zero excitation, STATUS_STALE_STATE).
@@ -47,9 +50,19 @@ from .controller import (MpcController, STATUS_NO_REFERENCE, STATUS_OK, STATUS_S
 from .ocp import ControllerConfigError, MpcSettings
 
 
-# Stamps of one playback are 10 ms apart (scheduled, even after a stall of the player); a jump
-# this large starts a new trial.
-NEW_TRIAL_GAP_S = 0.2
+# Stamps of one playback are 10 ms apart (scheduled, even after a stall of the player), but a
+# subscriber that stalls loses windows (keep-last-1): a gap alone is no new trial unless the
+# window is announced ahead of its stamp (the player's lead-in) or the gap is this long.
+NEW_TRIAL_GAP_S = 1.0
+AHEAD_S = 0.02
+
+
+def _starts_new_trial(latest_s, stamp_s_, now_s):
+    """Whether a window stamped ``stamp_s_`` starts a new playback after ``latest_s``."""
+    if latest_s is None or stamp_s_ < latest_s:
+        return True
+    gap = stamp_s_ - latest_s
+    return gap > NEW_TRIAL_GAP_S or (gap > 0.1 and stamp_s_ > now_s + AHEAD_S)
 
 
 def _float_range(lo, hi):
@@ -147,6 +160,8 @@ class ControllerNode(Node):
         self._trial_start_s = None
         self._new_trial = False
         self._slot = None
+        self._woken_slot = None
+        self._last_wake = -np.inf
         self._last_command = np.zeros(4)
         self._last_w = np.zeros((2, 8))
         self._busy = threading.Event()
@@ -186,6 +201,18 @@ class ControllerNode(Node):
             self._leg = msg
             self._leg_time = time.monotonic()
             self._leg_stamp_s = stamp_s(msg.header.stamp, self._now_s())
+            start = self._trial_start_s
+            if start is None or self._leg_stamp_s < start - 0.5 * self.settings.step_s:
+                return
+            slot = int(round((self._leg_stamp_s - start) / self.settings.step_s))
+            if slot == self._woken_slot:
+                return
+            self._woken_slot = slot
+        # The first state of a new control instant starts its step at once (state-triggered:
+        # the state is fresh and the steps fall on the grid); the timer only covers the time
+        # before the trial and a silent plant.
+        self._last_wake = time.monotonic()
+        self._wake.set()
 
     def _on_ref(self, msg):
         if len(msg.sample) == 0:
@@ -207,14 +234,17 @@ class ControllerNode(Node):
                 self.get_logger().warning(f'gait reference ignored: {exc}',
                                           throttle_duration_sec=1.0)
                 return
-            if latest is None or stamp < latest or stamp - latest > NEW_TRIAL_GAP_S:
+            if _starts_new_trial(latest, stamp, self._now_s()):
                 self._trial_start_s = stamp
                 self._new_trial = True
             self._ref = msg
 
     def _on_tick(self):
         self.ticks += 1
+        if time.monotonic() - self._last_wake < 1.5 * self.period_s:
+            return  # the leg states are triggering the steps
         if not self._busy.is_set():
+            self._last_wake = time.monotonic()
             self._wake.set()
 
     def _work(self):
