@@ -57,7 +57,9 @@ stimulator_bridge:
     # one 20 ms step when a channel starts (a 40 mA/step ramp made the first pulses of every
     # burst sub-threshold); the modulated pulse width stays limited to 100 us per step.
     max_current_rate_ma_per_s: [5000.0, 5000.0, 5000.0, 5000.0]       # 100 mA per 20 ms step
-    deadman_timeout_s: 0.04            # two 20 ms control periods
+    deadman_timeout_s: 0.1             # five 20 ms periods, the plant's input_timeout_s: on a loaded PC
+                                       # commands come up to ~45 ms apart; at 40 ms the output
+                                       # dropped to zero for a few ms several times a second
     frequency_hz: 0.0                  # 0 = calibration frequency of the subject (33 Hz)
     pulse_modes: [single, single, single, single]
     inter_pulse_interval_s: 0.008      # doublets/triplets only; RehaStim2 minimum 8 ms

@@ -195,6 +195,9 @@ class ClosedLoopRun:
             args += ['-p', f'preview_step_s:={self.preview_step_s}']
         with loop_priority(self.niceness, self.rt_priority):
             player = group.start_node('gait_player', 'fes_tools', 'gait_player', args)
+        # The player ends by itself: check_alive() must not take its exit for a crash (it
+        # could end between alive() and check_alive()); its exit code is checked below.
+        player.stop_signal = 'exits at the end of the gait'
         start = time.monotonic()
         while player.alive():
             group.check_alive()
