@@ -137,9 +137,9 @@ def raise_priority() -> str:
     A RehaStim2 has its own processor and answers within 100 ms whatever the PC does; an
     emulator sharing a loaded PC with the bridge and the rest of the loop may not be scheduled
     for longer than that, and its late answers then are (correctly) missing-ack faults of the
-    bridge. An inherited real-time priority is kept (never lowered); else the lowest
-    round-robin real-time priority if allowed, else nice -10, else unchanged. The emulator
-    sleeps between packets, so this costs the other processes next to nothing.
+    bridge. Round-robin real-time at one above an inherited real-time priority, else at the
+    lowest one, if allowed; else nice -10; else unchanged. The emulator sleeps between
+    packets, so this costs the other processes next to nothing.
 
     Returns
     -------
@@ -147,11 +147,14 @@ def raise_priority() -> str:
         What was obtained, for the log.
     """
     try:
-        policy = os.sched_getscheduler(0)
-        if policy in (os.SCHED_RR, os.SCHED_FIFO):  # inherited (the demo's loop priority)
-            return f'real-time (inherited), priority {os.sched_getparam(0).sched_priority}'
-        os.sched_setscheduler(0, os.SCHED_RR, os.sched_param(1))
-        return 'real-time round robin, priority 1'
+        priority = 1
+        if os.sched_getscheduler(0) in (os.SCHED_RR, os.SCHED_FIFO):
+            # Inherited (the demo runs the loop at a real-time priority): one above it, or a
+            # busy loop process at the same priority holds a CPU for a whole 100 ms RR slice.
+            priority = min(os.sched_getparam(0).sched_priority + 1,
+                           os.sched_get_priority_max(os.SCHED_RR))
+        os.sched_setscheduler(0, os.SCHED_RR, os.sched_param(priority))
+        return f'real-time round robin, priority {priority}'
     except (OSError, AttributeError):
         pass
     try:
