@@ -29,6 +29,7 @@ first command 100 ms late misses the knee extensor's pre-activation before weigh
 and the knee collapses in the first stance (offline as in ROS).
 """
 
+import gc
 import threading
 import time
 
@@ -386,6 +387,11 @@ def main(args=None):
     node = None
     try:
         node = ControllerNode()
+        # Everything built so far (models, solvers, compiled functions: ~50 000 objects) out
+        # of the cyclic collector: a full collection took 13 ms idle and more under load, a
+        # pause in the middle of the loop.
+        gc.collect()
+        gc.freeze()
         executor = SingleThreadedExecutor()
         executor.add_node(node)
         executor.spin()

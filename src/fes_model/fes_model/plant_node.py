@@ -75,6 +75,7 @@ timer republishes the initial state. With ``publish_clock`` the messages are sta
 simulation time, which is also published on ``/clock``.
 """
 
+import gc
 import math
 
 import numpy as np
@@ -562,6 +563,11 @@ def main(args=None):
     code = 0
     try:
         node = PlantNode()
+        # Everything built so far (models, solvers, compiled functions: ~50 000 objects) out
+        # of the cyclic collector: a full collection took 13 ms idle and more under load, a
+        # pause in the middle of the loop.
+        gc.collect()
+        gc.freeze()
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
