@@ -116,18 +116,19 @@ class PlaySchedule:
             yield (raw.log_time_ns - self.start_ns) / 1e9 / self.rate, raw.log_time_ns, raw
 
 
-def wait_until(target, now=time.perf_counter, spin_s=0.002):
+def wait_until(target, now=time.perf_counter, spin_s=0.002, sleep=None):
     """Sleep until ``now() >= target``: coarse sleep, then a short busy wait."""
+    sleep = time.sleep if sleep is None else sleep
     while True:
         remaining = target - now()
         if remaining <= 0:
             return
         if remaining > spin_s:
-            time.sleep(remaining - spin_s)
+            sleep(remaining - spin_s)
 
 
 def run_schedule(schedule, publish, clock=None, clock_period_s=None, loop=False,
-                 should_stop=lambda: False, now=time.perf_counter, stats=None):
+                 should_stop=lambda: False, now=time.perf_counter, stats=None, sleep=None):
     """Publish every item of ``schedule`` at its due time (the pure play loop).
 
     Parameters
@@ -142,6 +143,8 @@ def run_schedule(schedule, publish, clock=None, clock_period_s=None, loop=False,
         Start over after the last message until ``should_stop()``.
     stats : TimingStats, optional
         Collects the lateness of each publish.
+    sleep : callable(seconds), optional
+        The sleep to wait with (default ``time.sleep``; tests pass a simulated one).
 
     Returns
     -------
@@ -156,12 +159,12 @@ def run_schedule(schedule, publish, clock=None, clock_period_s=None, loop=False,
         for due_s, bag_ns, raw in schedule.items():
             target = start + due_s
             while clock is not None and next_clock < target:
-                wait_until(next_clock, now)
+                wait_until(next_clock, now, sleep=sleep)
                 if should_stop():
                     return count
                 clock(schedule.start_ns + int((next_clock - start) * schedule.rate * 1e9))
                 next_clock += clock_period_s
-            wait_until(target, now)
+            wait_until(target, now, sleep=sleep)
             if should_stop():
                 return count
             if stats is not None:

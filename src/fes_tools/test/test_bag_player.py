@@ -74,16 +74,15 @@ def test_schedule_rate_offset_topics_remap(tmp_path):
         parse_remaps(['/a=/b'])
 
 
-def test_run_schedule_timing_loop_and_clock(tmp_path, monkeypatch):
-    import fes_tools.player as player
-
+def test_run_schedule_timing_loop_and_clock(tmp_path):
     reader = _small_bag(tmp_path / 'b')
     clock = FakeClock()
-    monkeypatch.setattr(player.time, 'sleep', lambda s: setattr(clock, 't', clock.t + s))
+    fake_sleep = lambda s: setattr(clock, 't', clock.t + s)  # noqa: E731
     sent, clocks = [], []
     stats = TimingStats()
     count = run_schedule(PlaySchedule(reader, rate=0.5), lambda r, t: sent.append((clock.t, t)),
-                         clock=clocks.append, clock_period_s=0.1, now=clock, stats=stats)
+                         clock=clocks.append, clock_period_s=0.1, now=clock, stats=stats,
+                         sleep=fake_sleep)
     assert count == 4
     starts = np.array([s[0] for s in sent]) - sent[0][0]
     np.testing.assert_allclose(starts, [0.0, 0.2, 0.5, 0.8], atol=1e-3)
@@ -94,7 +93,7 @@ def test_run_schedule_timing_loop_and_clock(tmp_path, monkeypatch):
     # loop: plays again until stopped
     looped = []
     run_schedule(PlaySchedule(reader, rate=100.0), lambda r, t: looped.append(r),
-                 loop=True, should_stop=lambda: len(looped) >= 10, now=clock)
+                 loop=True, should_stop=lambda: len(looped) >= 10, now=clock, sleep=fake_sleep)
     assert [r.data for r in looped[4:8]] == [r.data for r in looped[:4]]
 
 
