@@ -35,14 +35,15 @@ def _dedupe(times, min_gap_s=0.1):
     return out
 
 
-def onset_offset_table(t, excitation, events, threshold=ONSET_THRESHOLD):
+def onset_offset_table(t, excitation, event_t, events, threshold=ONSET_THRESHOLD):
     """Onset and offset of each muscle's excitation relative to the gait events.
 
     Each row: muscle, onset and offset time (s), the same as % of the gait cycle that the onset
     falls in (0 % = heel strike), and the peak excitation of the burst. Bursts are the intervals
-    where the excitation exceeds ``threshold``.
+    where the excitation exceeds ``threshold``. The gait events are taken from every reference
+    sample (``event_t``, ``events``), not from a resampled grid, so none is lost.
     """
-    heel, toe = gait_cycles(t, events)
+    heel, toe = gait_cycles(np.asarray(event_t), np.asarray(events).astype(int))
     rows = []
     for i, name in enumerate(MUSCLE_NAMES):
         on = excitation[:, i] > threshold
@@ -151,10 +152,13 @@ def _save(fig, path, plt):
 
 
 def _fault_count(run):
+    """Faults the bridge reported while the gait was played (the stop at the end excluded)."""
+    t_start, t_end = run.window()
     faults = 0
     last = None
-    for _, status in run.status:
-        if status.fault != 0 and status.fault != last:
+    for ns, status in run.status:
+        t = (ns - run.t0_ns) * 1e-9
+        if t_start <= t <= t_end and status.fault != 0 and status.fault != last:
             faults += 1
         last = status.fault
     return faults
@@ -196,7 +200,8 @@ def make_report(bag_path, out_dir, subject, deadline_s=0.02):
         'bag': str(bag_path),
         'topic_counts': run.topic_counts,
     })
-    rows, heel, toe = onset_offset_table(grid['t'], grid['excitation'], grid['events'])
+    rows, heel, toe = onset_offset_table(grid['t'], grid['excitation'], run.ref_t,
+                                         run.ref['events'])
     summary['onset_offset'] = rows
     summary['heel_strikes_s'] = heel
     summary['toe_offs_s'] = toe
