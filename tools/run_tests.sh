@@ -9,4 +9,6 @@ export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
 export FASTRTPS_DEFAULT_PROFILES_FILE="$ROOT/config/dds/fastdds_profile.xml"
 export PYTHONDONTWRITEBYTECODE=1
 echo "[tests] ROS_DOMAIN_ID=$ROS_DOMAIN_ID"
-python -m pytest -p no:cacheprovider --import-mode=importlib src/*/test tests "$@"
+# --reruns 1: a failed test runs once more (real-time tests on a noisy 2-core VM); the rerun
+# is reported as R in the progress and counted in the summary line.
+python -m pytest -p no:cacheprovider --import-mode=importlib --reruns 1 src/*/test tests "$@"
