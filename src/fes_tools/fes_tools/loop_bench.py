@@ -2,13 +2,14 @@
 
 Starts plant, stimulator bridge (mock device), controller and the gait player (looping) as
 separate processes and measures, for every delivered stimulation command, the time from the
-leg state the controller solved on being published to the command being delivered at a
-subscriber in another process (this one, standing in for the plant): the controller stamps its
+leg state the controller solved on arriving at a subscriber in another process (this one,
+standing in for the plant) to the command being delivered there: the controller stamps its
 excitation with the leg state's stamp and the bridge stamps the delivered command with the
-excitation's stamp, so ``receive time - header.stamp`` is the whole path
-plant -> controller -> bridge -> plant. The controller runs on a 50 Hz timer, so the latency
-includes up to one control period of waiting for the next tick; the figure is what a leg state
-costs until stimulation reflects it.
+excitation's stamp, so the stamp names the leg state, and this process's receive times of the
+two give the whole path plant -> controller -> bridge -> plant. (Leg-state stamps are the
+simulated instant, not the wall clock, so the stamp itself is not subtracted.) The controller
+steps on the first leg state of each 20 ms control instant, so the figure is what such a leg
+state costs until stimulation reflects it.
 """
 
 import os
@@ -22,7 +23,7 @@ import numpy as np
 def measure_loop_latency(duration_s=10.0, subject='able_bodied'):
     """Run the loop for ``duration_s`` and return latencies (s) of delivered commands."""
     import rclpy
-    from fes_msgs.msg import StimulationCommand
+    from fes_msgs.msg import LegState, StimulationCommand
 
     from fes_tools import qos, topics
     from fes_tools.demo import params_file
@@ -31,15 +32,25 @@ def measure_loop_latency(duration_s=10.0, subject='able_bodied'):
     os.environ.setdefault('ROS_DOMAIN_ID', str(random.randint(201, 230)))
     params = str(params_file(subject))
     latencies = []
+    leg_received = {}
     rclpy.init()
     probe = rclpy.create_node('loop_latency_probe')
-    clock = probe.get_clock()
+
+    def stamp_ns(msg):
+        return msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
+
+    def on_leg_state(msg):
+        leg_received[stamp_ns(msg)] = time.monotonic()
+        if len(leg_received) > 2000:
+            for key in sorted(leg_received)[:1000]:
+                del leg_received[key]
 
     def on_delivered(msg):
-        stamp_ns = msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
-        if stamp_ns > 0:
-            latencies.append((clock.now().nanoseconds - stamp_ns) * 1e-9)
+        received = leg_received.get(stamp_ns(msg))
+        if received is not None:
+            latencies.append(time.monotonic() - received)
 
+    probe.create_subscription(LegState, topics.LEG_STATE, on_leg_state, qos.STATE_QOS)
     probe.create_subscription(StimulationCommand, topics.STIMULATION_DELIVERED, on_delivered,
                               qos.COMMAND_QOS)
     with tempfile.TemporaryDirectory() as tmp, ProcessGroup(tmp) as group:
