@@ -164,6 +164,36 @@ def raise_priority() -> str:
         return 'normal (no permission to raise it)'
 
 
+def run_script(emu, args, stop, on_tick=None):
+    """Serve until ``stop`` is set, applying the command line's scripted faults.
+
+    Shared by the emulators' command lines: ``--fault`` after ``--fault-after-s``,
+    ``--vanish-after-s``, ``--duration-s``; ``on_tick(elapsed_s)`` runs every 10 ms.
+    The emulator is stopped at the end.
+    """
+    start = time.monotonic()
+    fault_pending = args.fault is not None
+    vanish_after_s = args.vanish_after_s
+    try:
+        while not stop.is_set():
+            elapsed = time.monotonic() - start
+            if on_tick is not None:
+                on_tick(elapsed)
+            if fault_pending and elapsed >= args.fault_after_s:
+                emu.inject(args.fault)
+                fault_pending = False
+                print(f'injected {args.fault}', file=sys.stderr, flush=True)
+            if vanish_after_s is not None and elapsed >= vanish_after_s:
+                emu.vanish()
+                print('vanished', file=sys.stderr, flush=True)
+                vanish_after_s = None
+            if args.duration_s is not None and elapsed >= args.duration_s:
+                break
+            stop.wait(0.01)
+    finally:
+        emu.stop()
+
+
 def main(argv: Optional[List[str]] = None) -> int:
     """Run the emulator until SIGINT/SIGTERM; print the pty slave path first."""
     parser = argparse.ArgumentParser(description='RehaStim2 ScienceMode2 emulator on a pty')
@@ -196,37 +226,23 @@ def main(argv: Optional[List[str]] = None) -> int:
         print(f'cannot create the pty or link: {exc}', file=sys.stderr)
         return 1
     print(path, flush=True)
-    start = time.monotonic()
-    fault_pending = args.fault is not None
-    was_stimulating, watchdog_count = False, 0
-    try:
-        while not stop.is_set():
-            elapsed = time.monotonic() - start
-            # Report every change of the device's output (the run's log shows when it stopped).
-            with emu._lock:
-                stimulating = emu.device.stimulating
-                expirations = emu.device.watchdog_expirations
-            if expirations != watchdog_count:
-                watchdog_count = expirations
-                print(f'{elapsed:.3f} s: watchdog expired (no valid packet for '
-                      f'{sm2.WATCHDOG_TIMEOUT_S:.1f} s)', file=sys.stderr, flush=True)
-            if stimulating != was_stimulating:
-                was_stimulating = stimulating
-                print(f'{elapsed:.3f} s: stimulation {"on" if stimulating else "off"}',
-                      file=sys.stderr, flush=True)
-            if fault_pending and elapsed >= args.fault_after_s:
-                emu.inject(args.fault)
-                fault_pending = False
-                print(f'injected {args.fault}', file=sys.stderr, flush=True)
-            if args.vanish_after_s is not None and elapsed >= args.vanish_after_s:
-                emu.vanish()
-                print('vanished', file=sys.stderr, flush=True)
-                args.vanish_after_s = None
-            if args.duration_s is not None and elapsed >= args.duration_s:
-                break
-            stop.wait(0.01)
-    finally:
-        emu.stop()
+    state = {'stimulating': False, 'watchdog_count': 0}
+
+    def report_output(elapsed):
+        # Report every change of the device's output (the run's log shows when it stopped).
+        with emu._lock:
+            stimulating = emu.device.stimulating
+            expirations = emu.device.watchdog_expirations
+        if expirations != state['watchdog_count']:
+            state['watchdog_count'] = expirations
+            print(f'{elapsed:.3f} s: watchdog expired (no valid packet for '
+                  f'{sm2.WATCHDOG_TIMEOUT_S:.1f} s)', file=sys.stderr, flush=True)
+        if stimulating != state['stimulating']:
+            state['stimulating'] = stimulating
+            print(f'{elapsed:.3f} s: stimulation {"on" if stimulating else "off"}',
+                  file=sys.stderr, flush=True)
+
+    run_script(emu, args, stop, report_output)
     return 0
 
 

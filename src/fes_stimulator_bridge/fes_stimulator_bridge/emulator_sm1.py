@@ -27,7 +27,7 @@ import time
 from typing import Callable, List, Optional, Tuple
 
 from fes_stimulator_bridge import sciencemode1 as sm1
-from fes_stimulator_bridge.emulator import Emulator
+from fes_stimulator_bridge.emulator import Emulator, run_script
 
 FAULTS = ('no_ack', 'negative_ack', 'garbage', 'silent')
 
@@ -181,24 +181,7 @@ def main(argv: Optional[List[str]] = None) -> int:
         print(f'cannot create the pty or link: {exc}', file=sys.stderr)
         return 1
     print(path, flush=True)
-    start = time.monotonic()
-    fault_pending = args.fault is not None
-    try:
-        while not stop.is_set():
-            elapsed = time.monotonic() - start
-            if fault_pending and elapsed >= args.fault_after_s:
-                emu.inject(args.fault)
-                fault_pending = False
-                print(f'injected {args.fault}', file=sys.stderr, flush=True)
-            if args.vanish_after_s is not None and elapsed >= args.vanish_after_s:
-                emu.vanish()
-                print('vanished', file=sys.stderr, flush=True)
-                args.vanish_after_s = None
-            if args.duration_s is not None and elapsed >= args.duration_s:
-                break
-            stop.wait(0.01)
-    finally:
-        emu.stop()
+    run_script(emu, args, stop)
     return 0
 
 
