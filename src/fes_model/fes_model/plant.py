@@ -13,16 +13,25 @@ Many steps run in one compiled CasADi call (``mapaccum``, JIT with gcc). The sim
 deterministic: the same inputs give bit-identical states. NaN excitations are treated as 0 (no
 stimulation) and excitations are clipped to [0, 1]; NaN exogenous inputs raise ``ValueError``.
 
+Dynamometer mode: :meth:`Plant.clamp` drives a joint with a prescribed motion (held at an angle
+or moved at a constant velocity, as an isometric/isokinetic dynamometer does); the other joint
+stays free unless clamped too. :meth:`Plant.dynamometer_torque` reads the reaction: the torque
+the leg exerts on the dynamometer about each clamped joint (flexion positive, the bag
+convention of docs/identification.md). The clamped steps are separate compiled functions, so
+the free plant's path is unchanged.
+
 :func:`reference_integrate` is a high-accuracy reference (SciPy ``solve_ivp``, tight
 tolerances, integration split at every input discontinuity) used by the tests.
 """
 
 import math
+import os
+import warnings
 
 import numpy as np
 
-from fes_model.conventions import NUM_MUSCLES
-from fes_model.dynamics import LegModel, NX_FULL, NX_MECH, NZ_PLANT
+from fes_model.conventions import JOINT_NAMES, NUM_MUSCLES
+from fes_model.dynamics import LegModel, NX_FULL, NX_MECH, NZ_PLANT, model_terms
 from fes_model.gait import NW
 
 CHUNK_SIZES = (1000, 100, 20, 10, 5, 1)
@@ -114,6 +123,8 @@ class Plant:
         self._remainder_s = 0.0
         self._last_u = np.zeros(NUM_MUSCLES)
         self._last_w = np.zeros(NW)
+        self._clamped = (False, False)
+        self._mode = None
 
     @property
     def state(self):
@@ -146,11 +157,19 @@ class Plant:
         return self._steps
 
     # -- stepping ----------------------------------------------------------------------------
-    def _chunk(self, n):
-        """Compiled n-step function bound to preallocated buffers (no conversion per call)."""
-        if n not in self._chunks:
-            func = self.model.step_chunk(self.dt_s, n, self.fatigue, self._jit,
-                                         self.integrator)
+    def _chunk(self, n, mode=None):
+        """Compiled n-step function bound to preallocated buffers (no conversion per call).
+
+        ``mode`` None is the free leg; ``(hip_clamped, knee_clamped)`` a dynamometer mode.
+        """
+        key = n if mode is None else (mode, n)
+        if key not in self._chunks:
+            if mode is None:
+                func = self.model.step_chunk(self.dt_s, n, self.fatigue, self._jit,
+                                             self.integrator)
+            else:
+                func = _clamped_chunk(self.model, self.dt_s, n, self.fatigue, self._jit,
+                                      self.integrator, mode)
             z_in = np.zeros(NZ_PLANT)
             u_flat = np.zeros(NUM_MUSCLES * n)
             w_flat = np.zeros(NW * n)
@@ -160,11 +179,11 @@ class Plant:
             buf.set_arg(1, memoryview(u_flat))
             buf.set_arg(2, memoryview(w_flat))
             buf.set_res(0, memoryview(z_flat))
-            self._chunks[n] = (buf, evaluate, z_in,
-                               u_flat.reshape((NUM_MUSCLES, n), order='F'),
-                               w_flat.reshape((NW, n), order='F'),
-                               z_flat.reshape((NZ_PLANT, n), order='F'))
-        return self._chunks[n]
+            self._chunks[key] = (buf, evaluate, z_in,
+                                 u_flat.reshape((NUM_MUSCLES, n), order='F'),
+                                 w_flat.reshape((NW, n), order='F'),
+                                 z_flat.reshape((NZ_PLANT, n), order='F'))
+        return self._chunks[key]
 
     def warm_up(self, n_steps=None):
         """Compile now the step functions that advancing ``n_steps`` at once will use.
@@ -182,7 +201,7 @@ class Plant:
                     sizes.append(size)
                     rest %= size
         for size in sizes:
-            self._chunk(size)
+            self._chunk(size, self._mode)
 
     def advance(self, excitation_seq, w_seq):
         """Advance one physics step per column of ``excitation_seq`` (4 x n) and ``w_seq``.
@@ -215,7 +234,7 @@ class Plant:
         z = self._z
         for size in CHUNK_SIZES:
             while n - done >= size:
-                buf, evaluate, z_in, u_buf, w_buf, z_out = self._chunk(size)
+                buf, evaluate, z_in, u_buf, w_buf, z_out = self._chunk(size, self._mode)
                 z_in[:] = z
                 u_buf[:] = delayed[:, done:done + size]
                 w_buf[:] = w_seq[:, done:done + size]
@@ -296,6 +315,103 @@ class Plant:
             'w': w_vec.copy(),
         }
 
+    # -- dynamometer mode --------------------------------------------------------------------
+    @property
+    def clamped(self):
+        """``(hip clamped, knee clamped)`` by the dynamometer (:meth:`clamp`)."""
+        return self._clamped
+
+    def clamp(self, joint, angle_rad=None, velocity_rad_s=0.0):
+        """Drive ``joint`` by a dynamometer from now on: prescribed angle and constant velocity.
+
+        The joint's angle is set to ``angle_rad`` (default: where it is) and from then on moves
+        at exactly ``velocity_rad_s`` (0: isometric, held; otherwise isokinetic) until the next
+        :meth:`clamp` or :meth:`release` of it; the other joint stays free (constrained
+        dynamics) unless it is clamped too. Activations, the delay buffer and time carry on.
+        For the hip the prescribed coordinate is the thigh angle relative to the trunk angle
+        and velocity of the last gait input (the dynamometer chair keeps the trunk still).
+        :meth:`dynamometer_torque` reads the reaction. :meth:`reset` releases every clamp.
+
+        Parameters
+        ----------
+        joint : str or int
+            ``'hip'`` (0) or ``'knee'`` (1).
+        angle_rad : float, optional
+            Joint angle to set, rad (flexion positive); None keeps the current angle.
+        velocity_rad_s : float
+            Prescribed constant joint angular velocity, rad/s.
+        """
+        j = _joint_index(joint)
+        if angle_rad is not None and not math.isfinite(angle_rad):
+            raise ValueError(f'clamp angle_rad must be finite, got {angle_rad}')
+        if not math.isfinite(velocity_rad_s):
+            raise ValueError(f'clamp velocity_rad_s must be finite, got {velocity_rad_s}')
+        trunk, trunk_vel = (self._last_w[0], self._last_w[1]) if j == 0 else (0.0, 0.0)
+        if angle_rad is not None:
+            self._z[2 * j] = float(angle_rad) - trunk
+        self._z[2 * j + 1] = float(velocity_rad_s) - trunk_vel
+        flags = list(self._clamped)
+        flags[j] = True
+        self._set_clamps(tuple(flags))
+
+    def release(self, joint=None):
+        """Release the dynamometer from ``joint`` (default both); the joint keeps its velocity."""
+        flags = [False, False] if joint is None else list(self._clamped)
+        if joint is not None:
+            flags[_joint_index(joint)] = False
+        self._set_clamps(tuple(flags))
+
+    def _set_clamps(self, flags):
+        self._clamped = flags
+        self._mode = flags if any(flags) else None
+
+    def dynamometer_torque(self, states=None, w=None):
+        """Torque the leg exerts on the dynamometer about each clamped joint, N m.
+
+        The reaction of the prescribed motion, flexion positive (the measured torque of the
+        bag convention): ``tau_leg = r - M qdd`` with the model's generalised forces ``r``
+        (active + passive joint torques, ground reaction, velocity and gravity terms) and the
+        constrained accelerations ``qdd`` (0 for a clamped joint). At rest with both joints
+        clamped this is the active + passive joint torque plus the gravity moment. NaN for a
+        free joint.
+
+        Parameters
+        ----------
+        states : array_like (16,) or (n, 16), optional
+            Plant states (default the current one), e.g. the rows :meth:`advance` returned,
+            taken in the current clamp configuration.
+        w : array_like (8,) or (n, 8), optional
+            Gait inputs (default the last one the plant was stepped with).
+
+        Returns
+        -------
+        numpy.ndarray
+            (2,) or (n, 2): hip, knee.
+        """
+        z = self._z if states is None else np.asarray(states, dtype=float)
+        single = z.ndim == 1
+        z = np.atleast_2d(z)
+        w_arr = self._last_w if w is None else np.asarray(w, dtype=float)
+        w_arr = np.broadcast_to(w_arr, (z.shape[0], NW))
+        a_eff = (z[:, 4:NX_FULL:2] * z[:, NX_FULL:]).T
+        terms = model_terms(self.profile, z[:, :NX_MECH].T, a_eff, w_arr.T, _VectorOps)
+        xdot = terms['xdot']
+        m11, m12, m22 = joint_mass_matrix(self.profile, z[:, 2], np)
+        # Generalised forces r = M' qdd_free, M' = [[m11, -m12], [-m12, m22]].
+        r1 = m11 * xdot[1] - m12 * xdot[3]
+        r2 = -m12 * xdot[1] + m22 * xdot[3]
+        hip_c, knee_c = self._clamped
+        nan = np.full(z.shape[0], np.nan)
+        if hip_c and knee_c:
+            out = np.column_stack([r1, r2])
+        elif hip_c:
+            out = np.column_stack([r1 + m12 * r2 / m22, nan])
+        elif knee_c:
+            out = np.column_stack([nan, r2 + m12 * r1 / m11])
+        else:
+            out = np.column_stack([nan, nan])
+        return out[0] if single else out
+
     # -- convenience -------------------------------------------------------------------------
     def simulate(self, excitation, trajectory, x_mech0=None, control_step_s=0.02):
         """Simulate over a :class:`fes_model.gait.GaitTrajectory` from a reset.
@@ -352,6 +468,116 @@ class Plant:
                                 for j in range(NW)])
         return {'time_s': time, 'z': z, 'hip_angle_rad': z[:, 0] + w_at[:, 0],
                 'knee_angle_rad': z[:, 2]}
+
+
+def _joint_index(joint):
+    if joint in (0, 1):
+        return int(joint)
+    if joint in JOINT_NAMES:
+        return JOINT_NAMES.index(joint)
+    raise ValueError(f'unknown joint {joint!r}; use one of {JOINT_NAMES} (or 0, 1)')
+
+
+class _VectorOps:
+    """NumPy array operations for :func:`fes_model.dynamics.model_terms` over many states."""
+
+    sin = staticmethod(np.sin)
+    cos = staticmethod(np.cos)
+    exp = staticmethod(np.exp)
+    fmax = staticmethod(np.maximum)
+    fmin = staticmethod(np.minimum)
+
+    @staticmethod
+    def vec(items):
+        return np.array(np.broadcast_arrays(*items), dtype=float)
+
+
+def joint_mass_matrix(profile, knee_angle_rad, ops=np):
+    """Entries ``(m11, m12, m22)`` of the leg's mass matrix in (thigh, knee) coordinates.
+
+    The equation of motion of :func:`fes_model.dynamics.model_terms` is
+    ``[[m11, -m12], [-m12, m22]] [thigh_acc, knee_acc] = r`` (kg m^2).
+    """
+    thigh, shank = profile.thigh, profile.shank_foot
+    m_t, l_t, d_t, j_t = thigh.mass_kg, thigh.length_m, thigh.com_from_proximal_m, \
+        thigh.inertia_com_kg_m2
+    m_s, d_s, j_s = shank.mass_kg, shank.com_from_proximal_m, shank.inertia_com_kg_m2
+    cos_k = ops.cos(knee_angle_rad)
+    m11 = m_t * d_t * d_t + j_t + m_s * (l_t * l_t + d_s * d_s + 2.0 * l_t * d_s * cos_k) + j_s
+    m12 = m_s * (d_s * d_s + l_t * d_s * cos_k) + j_s
+    m22 = m_s * d_s * d_s + j_s
+    return m11, m12, m22
+
+
+def _clamped_step(model, dt_s, fatigue, integrator, mode):
+    """One physics step with prescribed motion of the clamped joints (casadi.Function).
+
+    Activation and fitness follow :meth:`LegModel.discrete_step` exactly. A clamped joint moves
+    at its (constant) velocity; a free joint follows the constrained equation of motion
+    ``m_ii qdd_i = r_i`` (the clamped joint's acceleration is zero), integrated like the free
+    plant (RK4 or midpoint, exact activation at the stage times).
+    """
+    import casadi as ca
+
+    full = model.discrete_step(dt_s, fatigue, integrator)
+    half = model.discrete_step(0.5 * dt_s, fatigue, integrator)
+    z = ca.SX.sym('z', NZ_PLANT)
+    u = ca.SX.sym('u', NUM_MUSCLES)
+    w = ca.SX.sym('w', NW)
+    z_full = full(z, u, w)
+    x = z[:NX_MECH]
+    fit = z[NX_FULL:]
+    hip_c, knee_c = mode
+
+    def rate(xs, act):
+        if hip_c and knee_c:
+            return ca.vertcat(xs[1], 0.0, xs[3], 0.0)
+        xdot = model.f_mech(xs, act, w)
+        m11, m12, m22 = joint_mass_matrix(model.profile, xs[2], ca)
+        r1 = m11 * xdot[1] - m12 * xdot[3]
+        r2 = -m12 * xdot[1] + m22 * xdot[3]
+        if hip_c:
+            return ca.vertcat(xs[1], 0.0, xs[3], r2 / m22)
+        return ca.vertcat(xs[1], r1 / m11, xs[3], 0.0)
+
+    a_start = z[4:NX_FULL:2] * fit
+    a_half = half(z, u, w)[4:NX_FULL:2] * fit
+    a_end = z_full[4:NX_FULL:2] * fit
+    k1 = rate(x, a_start)
+    k2 = rate(x + 0.5 * dt_s * k1, a_half)
+    if integrator == 'rk2':
+        x_next = x + dt_s * k2
+    else:
+        k3 = rate(x + 0.5 * dt_s * k2, a_half)
+        k4 = rate(x + dt_s * k3, a_end)
+        x_next = x + dt_s / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+    return ca.Function('clamped_step', [z, u, w], [ca.vertcat(x_next, z_full[NX_MECH:])],
+                       ['z', 'u', 'w'], ['z_next'])
+
+
+def _clamped_chunk(model, dt_s, n_steps, fatigue, jit, integrator, mode):
+    """``n_steps`` clamped physics steps, compiled like :meth:`LegModel.step_chunk`."""
+    import casadi as ca
+
+    from fes_model.dynamics import compile_function
+
+    if jit is None:
+        jit = not os.environ.get('FES_MODEL_NO_JIT')
+    step = _clamped_step(model, dt_s, fatigue, integrator, mode)
+    acc = step.mapaccum('clamped_chunk', int(n_steps))
+    z0 = ca.MX.sym('z0', NZ_PLANT)
+    u_seq = ca.MX.sym('U', NUM_MUSCLES, int(n_steps))
+    w_seq = ca.MX.sym('W', NW, int(n_steps))
+    tag = f'{int(mode[0])}{int(mode[1])}'
+    func = ca.Function(f'plant_clamp{tag}_chunk_{n_steps}', [z0, u_seq, w_seq],
+                       [acc(z0, u_seq, w_seq)], ['z0', 'U', 'W'], ['Z'])
+    if jit:
+        try:
+            func = compile_function(func)
+        except (RuntimeError, OSError) as exc:
+            warnings.warn(f'fes_model: clamped plant step not compiled ({exc}); using the '
+                          'slower CasADi virtual machine', RuntimeWarning, stacklevel=2)
+    return func
 
 
 def reference_integrate(model, x_full0, t_end_s, excitation_fn, w_fn, breakpoints_s=(),
