@@ -10,7 +10,7 @@ general QP solver when ``success`` is False (no convergence within ``max_iter``)
 """
 
 import numpy as np
-from scipy.linalg import cho_factor, cho_solve, LinAlgError
+from scipy.linalg.lapack import dpotrf, dpotrs
 
 FREE, LOWER, UPPER = 0, 1, 2
 
@@ -41,33 +41,33 @@ def solve_box_qp(hess, grad, lb, ub, active=None, max_iter=30, tol=1e-9):
     """
     n = grad.shape[0]
     state = np.zeros(n, dtype=np.int8) if active is None else np.asarray(active, np.int8).copy()
-    scale = 1.0 / max(float(np.mean(np.diag(hess))), 1e-300)
+    scale = 1.0 / max(float(np.trace(hess)) / n, 1e-300)
     x = np.empty(n)
     for it in range(1, max_iter + 1):
-        low = state == LOWER
-        up = state == UPPER
-        free = ~(low | up)
-        x[low] = lb[low]
-        x[up] = ub[up]
-        fixed = ~free
-        if np.any(free):
+        free = np.flatnonzero(state == FREE)
+        fixed = np.flatnonzero(state != FREE)
+        x[fixed] = np.where(state[fixed] == LOWER, lb[fixed], ub[fixed])
+        if free.size:
             rhs = -grad[free]
-            if np.any(fixed):
+            if fixed.size:
                 rhs -= hess[np.ix_(free, fixed)] @ x[fixed]
-            try:
-                x[free] = cho_solve(cho_factor(hess[np.ix_(free, free)], check_finite=False),
-                                    rhs, check_finite=False)
-            except (LinAlgError, ValueError):
+            # LAPACK Cholesky directly (scipy.linalg's wrappers cost more than the
+            # factorisation at this size).
+            factor, info = dpotrf(hess[np.ix_(free, free)], lower=0, clean=0, overwrite_a=1)
+            if info != 0:
                 return x, False, it, state
+            solution, info = dpotrs(factor, rhs, lower=0, overwrite_b=1)
+            if info != 0:
+                return x, False, it, state
+            x[free] = solution
         gradient = hess @ x + grad
         gradient[free] = 0.0
         trial = x - scale * gradient
-        new_state = np.zeros(n, dtype=np.int8)
-        new_state[trial <= lb] = LOWER
-        new_state[trial >= ub] = UPPER
+        new_state = np.where(trial <= lb, LOWER, np.where(trial >= ub, UPPER, FREE))
         if np.array_equal(new_state, state):
             ok = (np.all(x[free] >= lb[free] - tol) and np.all(x[free] <= ub[free] + tol)
-                  and np.all(gradient[low] >= -tol) and np.all(gradient[up] <= tol))
+                  and np.all(gradient[state == LOWER] >= -tol)
+                  and np.all(gradient[state == UPPER] <= tol))
             return np.clip(x, lb, ub), bool(ok), it, state
-        state = new_state
+        state = new_state.astype(np.int8)
     return np.clip(x, lb, ub), False, max_iter, state
