@@ -38,6 +38,8 @@ def test_chained_identification_writes_a_valid_profile(bags, tmp_path, capsys):
                 '-o', str(out)]) == 0
     assert run(['activation', str(bags['ramps_knee_extensor']), '--prior', str(out),
                 '-o', str(out)]) == 0
+    assert run(['isokinetic', str(bags['isokinetic_knee_extensor']), '--prior', str(out),
+                '-o', str(out)]) == 0
     profile = load_profile(out)
     truth = true_profile()
     assert profile.name == 'paraplegic_t10_identified'
@@ -46,6 +48,9 @@ def test_chained_identification_writes_a_valid_profile(bags, tmp_path, capsys):
     ke = profile.muscles[KNEE_EXTENSOR]
     assert ke.pole_hz == pytest.approx(2.2, rel=0.03)
     assert ke.recruitment.saturation_us == pytest.approx(380.0, abs=5.0)
+    assert ke.b1_s_per_rad == pytest.approx(-0.22, rel=0.02)
+    assert ke.max_factor == pytest.approx(1.4, abs=0.02)
+    assert (tmp_path / 'subject_isokinetic_fit.png').stat().st_size > 10000
     # Untouched parameters keep the prior's values.
     assert profile.muscles[0].max_torque_nm == load_profile('paraplegic_t10').muscles[0] \
         .max_torque_nm

@@ -5,7 +5,9 @@ Pure cores (no rclpy), one per test kind, each a bag's arrays in and a :class:`F
 - :func:`identify_pendulum` (pendulum test: passive moments of eq. 6 and damping),
 - :func:`identify_isometric` (isometric tests: maximum torque and eq. 5 torque-angle shape),
 - :func:`identify_activation` (stimulation ramps and steps: eq. 4 pole and delay, recruitment
-  threshold and saturation).
+  threshold and saturation),
+- :func:`identify_isokinetic` (isokinetic sweeps: torque-velocity slope ``b1`` and eccentric
+  bound ``max_factor``).
 
 :func:`apply_results` turns fits into a validated :class:`fes_model.profile.SubjectProfile`;
 :func:`save_profile` writes it as YAML in the schema of ``config/subjects/``. The command

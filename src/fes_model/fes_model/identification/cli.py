@@ -20,13 +20,14 @@ from fes_model.conventions import MUSCLE_NAMES
 from fes_model.identification.activation import ActivationSettings, identify_activation
 from fes_model.identification.bags import read_recording
 from fes_model.identification.fitting import IdentificationError, NotIdentifiableWarning
+from fes_model.identification.isokinetic import IsokineticSettings, identify_isokinetic
 from fes_model.identification.isometric import IsometricSettings, identify_isometric
 from fes_model.identification.pendulum import PendulumSettings, identify_pendulum
 from fes_model.identification.profile_io import apply_results, save_profile
 from fes_model.identification.report import write_report
 from fes_model.profile import ProfileError, load_profile
 
-KINDS = ('pendulum', 'isometric', 'activation')
+KINDS = ('pendulum', 'isometric', 'activation', 'isokinetic')
 EXIT_BAD_INPUT = 1
 EXIT_NOT_IDENTIFIABLE = 3
 
@@ -36,7 +37,8 @@ def build_parser():
     p = argparse.ArgumentParser(
         prog='identify', description='Identify subject model parameters from recorded test '
         'bags (pendulum: passive moments and damping; isometric: max torque and torque-angle; '
-        'activation: pole, delay, recruitment threshold and saturation from ramps/steps).')
+        'activation: pole, delay, recruitment threshold and saturation from ramps/steps; '
+        'isokinetic: torque-velocity slope b1 and eccentric bound max_factor).')
     p.add_argument('kind', choices=KINDS, help='test kind')
     p.add_argument('bags', nargs='+', help='test bag directories (rosbag2 MCAP)')
     p.add_argument('--prior', default='paraplegic_t10',
@@ -57,7 +59,8 @@ def build_parser():
     p.add_argument('--cutoff-hz', type=float, default=8.0,
                    help='pendulum: low-pass cut-off before differentiation, Hz')
     p.add_argument('--muscle', choices=MUSCLE_NAMES,
-                   help='activation: muscle to identify (default: the stimulated one)')
+                   help='activation, isokinetic: muscle to identify (default: the stimulated '
+                   'one)')
     p.add_argument('--voluntary', action='store_true',
                    help='isometric: excitation 1 wherever the muscle is marked active')
     p.add_argument('--leg-state-topic', help='LegState topic (default /fes/leg_state)')
@@ -76,6 +79,8 @@ def _identify(args, prior, recordings):
         return [identify_isometric(recordings, prior,
                                    IsometricSettings(assume_full_excitation=args.voluntary))]
     muscle = MUSCLE_NAMES.index(args.muscle) if args.muscle else None
+    if args.kind == 'isokinetic':
+        return [identify_isokinetic(recordings, prior, IsokineticSettings(muscle=muscle))]
     return [identify_activation(rec, prior, ActivationSettings(muscle=muscle))
             for rec in recordings]
 

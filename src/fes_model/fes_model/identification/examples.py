@@ -30,6 +30,8 @@ TRUE_OVERRIDES = {
     'muscles.knee_extensor.activation.delay_s': 0.03,
     'muscles.knee_extensor.recruitment.threshold_us': 100.0,
     'muscles.knee_extensor.recruitment.saturation_us': 380.0,
+    'muscles.knee_extensor.torque_velocity.b1_s_per_rad': -0.22,
+    'muscles.knee_extensor.torque_velocity.max_factor': 1.4,
 }
 ISOMETRIC_ANGLES_RAD = (0.2, 0.5, 0.8, 1.1, 1.4)
 
@@ -41,17 +43,23 @@ def true_profile(prior=None):
 
 
 def example_recordings(profile=None, seed=0):
-    """Simulate the three tests of the example: ``{bag name: Recording}``."""
-    from fes_model.identification.simulate import (simulate_isometric, simulate_pendulum,
-                                                   simulate_stimulation_test)
+    """Simulate the four tests of the example (one Plant): ``{bag name: Recording}``."""
+    from fes_model.identification.simulate import (simulate_isokinetic, simulate_isometric,
+                                                   simulate_pendulum, simulate_stimulation_test)
+    from fes_model.plant import Plant
     profile = profile or true_profile()
+    plant = Plant(profile)
     return {
         'pendulum': simulate_pendulum(profile, hip_angle0_rad=0.9, knee_angle0_rad=0.0,
-                                      duration_s=5.0, seed=seed + 1),
+                                      duration_s=5.0, seed=seed + 1, plant=plant),
         'isometric_knee_extensor': simulate_isometric(profile, KNEE_EXTENSOR,
-                                                      ISOMETRIC_ANGLES_RAD, seed=seed + 2),
+                                                      ISOMETRIC_ANGLES_RAD, seed=seed + 2,
+                                                      plant=plant),
         'ramps_knee_extensor': simulate_stimulation_test(profile, KNEE_EXTENSOR,
-                                                         joint_angle_rad=1.0, seed=seed + 3),
+                                                         joint_angle_rad=1.0, seed=seed + 3,
+                                                         plant=plant),
+        'isokinetic_knee_extensor': simulate_isokinetic(profile, KNEE_EXTENSOR, seed=seed + 4,
+                                                        plant=plant),
     }
 
 

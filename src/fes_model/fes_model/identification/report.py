@@ -46,9 +46,10 @@ def plot_fits(results, path):
         ax, ax_r = axes[0, col], axes[1, col]
         t = np.asarray(r.time_s if r.time_s is not None else np.arange(len(r.measured)))
         x = np.arange(t.size) if r.test_kind == 'isometric' else t
-        style = 'o' if r.test_kind == 'isometric' else '-'
+        style = {'isometric': 'o', 'isokinetic': '.'}.get(r.test_kind, '-')
         ax.plot(x, r.measured, style, color='0.5', lw=0.8, label='measured')
-        ax.plot(x, r.fitted, 'x' if style == 'o' else '-', color='C3', lw=1.2, label='fitted')
+        ax.plot(x, r.fitted, {'o': 'x', '.': ','}.get(style, '-'), color='C3', lw=1.2,
+                label='fitted')
         ax.set_title(f'{r.test_kind}: R$^2$ = {r.r_squared:.4f}')
         ax.set_ylabel(f'{r.signal_label} [{r.signal_unit}]', fontsize=8)
         ax.legend(fontsize=8)

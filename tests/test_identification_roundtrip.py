@@ -1,6 +1,9 @@
 """Round trip: identify a profile from simulated tests, run the closed loop with it.
 
-The plant is the true (simulated) subject. The MPC (fes_controller.offline.run_closed_loop)
+A system test (fes_model cannot depend on fes_controller). The four simulated tests of the
+worked example (pendulum, isometric, ramps/steps, isokinetic; each through the Plant) are
+identified in a chain, each fit starting from the profile of the previous ones. The plant is
+the true (simulated) subject. The MPC (fes_controller.offline.run_closed_loop)
 runs three times over 2.4 s of the reference gait: with the true profile as its model, with
 the identified profile and with the population prior. The identified run must reproduce the
 true-model run (joint angles within 1 deg RMS, excitations within 0.02 RMS) and be far
@@ -17,6 +20,7 @@ from fes_model.identification import identify_pendulum
 from fes_model.identification.activation import identify_activation
 from fes_model.identification.examples import example_recordings, true_profile
 from fes_model.identification.fitting import NotIdentifiableWarning
+from fes_model.identification.isokinetic import identify_isokinetic
 from fes_model.identification.isometric import identify_isometric
 from fes_model.identification.profile_io import apply_results
 from fes_model.profile import load_profile
@@ -36,8 +40,12 @@ def test_identified_profile_reproduces_the_true_closed_loop():
         results = [identify_pendulum(recs['pendulum'], prior),
                    identify_isometric(recs['isometric_knee_extensor'], prior),
                    identify_activation(recs['ramps_knee_extensor'], prior)]
+        results.append(identify_isokinetic(recs['isokinetic_knee_extensor'],
+                                           apply_results(prior, results)))
     identified = apply_results(prior, results, name='identified')
     assert identified.knee_passive.damping_nm_s_per_rad == pytest.approx(0.9, rel=0.1)
+    assert identified.muscles[3].b1_s_per_rad == pytest.approx(truth.muscles[3].b1_s_per_rad,
+                                                               rel=0.05)
     traj = load_reference_gait()
     runs = {name: run_closed_loop(truth, model, traj, duration_s=2.4)
             for name, model in (('true', truth), ('identified', identified),
