@@ -1,7 +1,7 @@
-# Subject profile written by `identify` (fes_model.identification), 2026-12-13 08:06 UTC.
-# Identified from activation test bag(s): bags/simulated/ramps_knee_extensor
+# Subject profile written by `identify` (fes_model.identification), 2026-12-13 10:39 UTC.
+# Identified from isokinetic test bag(s): bags/simulated/isokinetic_knee_extensor
 # Prior (initial guesses, unidentified values): bags/simulated/example_output/subject.yaml
-# activation: R^2 = 0.9997, RMS residual 0.5 N m
+# isokinetic: R^2 = 0.9991, RMS residual 0.594 N m
 name: paraplegic_t10_identified
 description: Paraplegic (incomplete T10), modelled as the 75 kg / 1.75 m adult with
   50 % of the able-bodied joint torques, faster activation (SCI quadriceps torque
@@ -24,25 +24,25 @@ segments:
     inertia_com_kg_m2: 0.14673174123
 passive:
   hip:
-    c1_nm: 3.4946200780825585
+    c1_nm: 3.494620077201999
     c2_per_rad: -4.297183463
-    c3_nm: 4.4294076093149535
+    c3_nm: 4.429407610166406
     c4_per_rad: 1.747521275
-    c5_nm: 6.899606623885652
+    c5_nm: 6.899606625992804
     c6_nm_per_rad: 0.0
     c7_nm: 0.0
     c8_per_rad: 0.0
-    damping_nm_s_per_rad: 1.604435399758025
+    damping_nm_s_per_rad: 1.6044353998727738
   knee:
-    c1_nm: 7.891880571683027
+    c1_nm: 7.891880570240865
     c2_per_rad: -2.016811439
     c3_nm: 0.018854569
     c4_per_rad: 2.836141086
-    c5_nm: -3.9306378084999993
+    c5_nm: -3.9306378079548465
     c6_nm_per_rad: 0.0
-    c7_nm: 6.357751807917368
+    c7_nm: 6.3577518098507495
     c8_per_rad: -8.594366927
-    damping_nm_s_per_rad: 0.9113241626502676
+    damping_nm_s_per_rad: 0.9113241626998737
 muscles:
   hip_flexor:
     max_torque_nm: 73.0
@@ -108,21 +108,21 @@ muscles:
       pulse_width_us: 300.0
       frequency_hz: 33.0
   knee_extensor:
-    max_torque_nm: 76.29164716968323
+    max_torque_nm: 76.29164716916588
     torque_angle:
-      a0: 0.263254692519439
-      a1_per_rad: 1.3608378075221101
-      a2_per_rad2: -0.6283988237110169
+      a0: 0.26325469257050366
+      a1_per_rad: 1.3608378074058047
+      a2_per_rad2: -0.6283988236471583
     torque_velocity:
-      b1_s_per_rad: -0.165
-      max_factor: 1.5
+      b1_s_per_rad: -0.2203873647348189
+      max_factor: 1.4003373224260096
     activation:
-      pole_hz: 2.2023042956618504
-      delay_s: 0.029835973752184348
+      pole_hz: 2.2023042957168397
+      delay_s: 0.029835973754758185
     recruitment:
       modulation: pulse_width
-      threshold_us: 100.01206758604303
-      saturation_us: 379.98021233998105
+      threshold_us: 100.01206758725253
+      saturation_us: 379.9802123398872
       current_ma: 80.0
       threshold_ma: 20.0
       saturation_ma: 100.0

@@ -49,6 +49,9 @@ rosbag2_bagfile_information:
       muscles.knee_extensor.max_torque_nm=80.0, muscles.knee_extensor.torque_angle.a0=0.25,
       muscles.knee_extensor.torque_angle.a1_per_rad=1.3, muscles.knee_extensor.torque_angle.a2_per_rad2=-0.6,
       muscles.knee_extensor.activation.pole_hz=2.2, muscles.knee_extensor.activation.delay_s=0.03,
-      muscles.knee_extensor.recruitment.threshold_us=100.0, muscles.knee_extensor.recruitment.saturation_us=380.0
+      muscles.knee_extensor.recruitment.threshold_us=100.0, muscles.knee_extensor.recruitment.saturation_us=380.0,
+      muscles.knee_extensor.torque_velocity.b1_s_per_rad=-0.22, muscles.knee_extensor.torque_velocity.max_factor=1.4
     noise: angle 0.3 deg, velocity 0.03 rad/s, torque 0.5 N m RMS, 240 Hz
+    simulator: fes_model.plant.Plant (1 kHz RK4); clamped tests in its dynamometer
+      mode (Plant.clamp)
   ros_distro: jazzy

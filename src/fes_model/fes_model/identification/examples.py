@@ -64,16 +64,25 @@ def example_recordings(profile=None, seed=0):
 
 
 def make_example_bags(out_dir, seed=0):
-    """Write the example bags into ``out_dir`` (one directory per test); return their paths."""
+    """Write the example bags into ``out_dir`` (one directory per test); return their paths.
+
+    An existing bag of the same name (a directory with a ``metadata.yaml``) is replaced.
+    """
+    import shutil
+
     from fes_model.identification.bags import write_recording_bag
     out = Path(out_dir)
     paths = []
     meta = {'simulated': 'true', 'generator': 'fes_model.identification.examples',
             'true_profile': f'{PRIOR_PROFILE} with ' + ', '.join(
                 f'{k}={v}' for k, v in TRUE_OVERRIDES.items()),
-            'noise': 'angle 0.3 deg, velocity 0.03 rad/s, torque 0.5 N m RMS, 240 Hz'}
+            'noise': 'angle 0.3 deg, velocity 0.03 rad/s, torque 0.5 N m RMS, 240 Hz',
+            'simulator': 'fes_model.plant.Plant (1 kHz RK4); clamped tests in its dynamometer '
+                         'mode (Plant.clamp)'}
     for name, rec in example_recordings(seed=seed).items():
         path = out / name
+        if path.is_dir() and (path / 'metadata.yaml').is_file():
+            shutil.rmtree(path)
         write_recording_bag(rec, path, custom_data=meta)
         paths.append(path)
     return paths
