@@ -91,12 +91,16 @@ class MpcController:
 
     def _advance(self, x_mech, w0, w1, command):
         """Integrate the activation estimate over one step and push ``command`` to the past."""
-        effective = np.array([self.past[i, self.prediction.max_delay
-                                        - int(self.prediction.delay_steps[i])]
-                              if self.prediction.delay_steps[i] > 0 else command[i]
-                              for i in range(NU)])
+        prev, cur = self._full.command_index(0)
+        max_delay = self._full.max_delay
+
+        def sent(i, m):
+            return command[i] if m >= 0 else self.past[i, max_delay + m]
+
+        e_prev = np.array([sent(i, int(prev[i])) for i in range(NU)])
+        e_cur = np.array([sent(i, int(cur[i])) for i in range(NU)])
         x_full = np.concatenate([np.asarray(x_mech, float).reshape(-1), self.activation_state])
-        x_next = np.asarray(self._full.step(x_full, effective, w0, w1)).ravel()
+        x_next = np.asarray(self._full.step(x_full, e_prev, e_cur, w0, w1)).ravel()
         if np.all(np.isfinite(x_next[4:])):
             self.activation_state = x_next[4:]
         self.past = np.roll(self.past, -1, axis=1)

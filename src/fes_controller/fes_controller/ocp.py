@@ -11,9 +11,9 @@ u_0..u_{N-1}, each in [0, 1].
 
 Prediction: the model of ``fes_model.dynamics`` (``f_full`` with activation states, or ``f_mech``
 with activations as the control), integrated by RK4 over each step with the gait inputs ``w``
-interpolated linearly between the samples. The excitation reaches muscle ``i`` after
-``d_i = ceil(delay_i / h)`` steps: over step ``k < d_i`` it is a command already sent (known),
-over step ``k >= d_i`` it is the decision ``u_{k - d_i}``.
+interpolated linearly between the samples. The excitation reaches muscle ``i`` after its delay,
+kept to the RK4 substep (:class:`PredictionModel`): over each step a muscle receives one or two
+commands, those sent before the horizon (known) or the decisions ``u_m``.
 
 Two solvers of the same problem:
 
@@ -173,22 +173,44 @@ def joint_angles(x, w):
 
 
 class PredictionModel:
-    """The discretised prediction model: the model's ODE, its delays, one RK4 step."""
+    """The discretised prediction model: the model's ODE, its delays, one RK4 step.
+
+    The transport delay of muscle ``i`` is kept to the RK4 substep (``step_s / substeps``):
+    ``delay_i = q_i step_s + r_i (step_s / substeps)``. Over control step ``k`` the muscle
+    receives command ``k - q_i - 1`` during its first ``r_i`` substeps and command ``k - q_i``
+    during the others (commands are held for one step), so a 30 ms delay on a 20 ms grid acts
+    after 30 ms, not after 40 ms. :meth:`step` takes both (``e_prev``, ``e_cur``).
+    """
 
     def __init__(self, ode, nx, delay_s, step_s, substeps=1, name='model'):
         self.ode = ode
         self.nx = int(nx)
         self.step_s = float(step_s)
+        self.substeps = int(substeps)
+        # Commands in flight per muscle: ceil(delay / step) (validates the delays).
         self.delay_steps = delay_steps(delay_s, step_s)
+        delay = np.asarray(delay_s, dtype=float).reshape(-1)
+        if delay.size == 1:
+            delay = np.full(NU, float(delay[0]))
+        delay_sub = np.rint(delay / (self.step_s / self.substeps)).astype(int)
+        self.delay_whole_steps = delay_sub // self.substeps
+        self.delay_split_substeps = delay_sub % self.substeps
+        # The delay the prediction uses (rounded to the substep), s.
+        self.delay_model_s = delay_sub * self.step_s / self.substeps
+        self.delay_steps = np.where(self.delay_split_substeps > 0, self.delay_whole_steps + 1,
+                                    self.delay_whole_steps)
         self.max_delay = max(1, int(self.delay_steps.max()))
         self.name = name
         x = ca.SX.sym('x', self.nx)
-        u = ca.SX.sym('u', NU)
+        e_prev = ca.SX.sym('e_prev', NU)
+        e_cur = ca.SX.sym('e_cur', NU)
         w0 = ca.SX.sym('w0', NW)
         w1 = ca.SX.sym('w1', NW)
         h = self.step_s / substeps
         xk = x
         for j in range(substeps):
+            u = ca.vertcat(*[e_prev[i] if j < self.delay_split_substeps[i] else e_cur[i]
+                             for i in range(NU)])
             wa = w0 + (w1 - w0) * (j / substeps)
             wm = w0 + (w1 - w0) * ((j + 0.5) / substeps)
             wb = w0 + (w1 - w0) * ((j + 1.0) / substeps)
@@ -197,7 +219,8 @@ class PredictionModel:
             k3 = ode(xk + h / 2 * k2, u, wm)
             k4 = ode(xk + h * k3, u, wb)
             xk = xk + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-        self.step = ca.Function('step', [x, u, w0, w1], [xk], ['x', 'u', 'w0', 'w1'], ['xn'])
+        self.step = ca.Function('step', [x, e_prev, e_cur, w0, w1], [xk],
+                                ['x', 'e_prev', 'e_cur', 'w0', 'w1'], ['xn'])
 
     @classmethod
     def from_leg_model(cls, leg_model, kind, step_s, substeps=1):
@@ -210,16 +233,42 @@ class PredictionModel:
                        leg_model.delay_s, step_s, substeps, 'reduced')
         raise ControllerConfigError(f"model must be one of {MODELS}, got '{kind}'")
 
+    def command_index(self, k):
+        """Commands acting over step ``k``: (index of e_prev, index of e_cur) per muscle.
+
+        Index ``m >= 0`` is the horizon's decision ``u_m``; ``m < 0`` a command already sent
+        (``-1`` the most recent). Where a muscle's delay is a whole number of steps, e_prev
+        does not act and repeats e_cur's index.
+        """
+        cur = k - self.delay_whole_steps
+        prev = np.where(self.delay_split_substeps > 0, cur - 1, cur)
+        return prev, cur
+
     def effective_excitation(self, u, past, k):
-        """Excitation acting over step k: a past command while k < d_i, else u[k - d_i]."""
-        parts = []
-        for i in range(NU):
-            d = int(self.delay_steps[i])
-            if k < d:
-                parts.append(past[i, self.max_delay - d + k])
-            else:
-                parts.append(u[i, k - d])
-        return ca.vertcat(*parts)
+        """Excitations acting over step k: ``(e_prev, e_cur)``, past commands or decisions.
+
+        ``u`` is (4, N) (symbolic or numeric), ``past`` (4, max_delay), column -1 the most
+        recent command.
+        """
+        prev, cur = self.command_index(k)
+
+        def pick(i, m):
+            return u[i, m] if m >= 0 else past[i, self.max_delay + m]
+
+        return (ca.vertcat(*[pick(i, int(prev[i])) for i in range(NU)]),
+                ca.vertcat(*[pick(i, int(cur[i])) for i in range(NU)]))
+
+    def selection(self, k, n):
+        """Constant 0/1 maps (4, 4 N) from the flat decisions (step-major) to step k's inputs."""
+        prev, cur = self.command_index(k)
+        maps = []
+        for index in (prev, cur):
+            mat = ca.DM(NU, NU * n)
+            for i in range(NU):
+                if 0 <= index[i] < n:
+                    mat[i, int(index[i]) * NU + i] = 1.0
+            maps.append(mat)
+        return maps
 
 
 class _Symbols:
@@ -334,16 +383,18 @@ class FastSolver:
         nx = model.nx
         h = settings.step_s
         x = ca.SX.sym('x', nx)
-        e = ca.SX.sym('e', NU)
+        e_prev = ca.SX.sym('e_prev', NU)
+        e_cur = ca.SX.sym('e_cur', NU)
         w0 = ca.SX.sym('w0', NW)
         w1 = ca.SX.sym('w1', NW)
-        xn = model.step(x, e, w0, w1)
-        # One Jacobian with respect to (x, e) together: the forward sweeps share the
-        # model's subexpressions (2.4x fewer operations than two separate Jacobians).
-        jac_xe = ca.jacobian(xn, ca.vertcat(x, e))
-        step_lin = ca.Function('fes_mpc_step_lin_' + model.name, [x, e, w0, w1],
-                               [xn, jac_xe[:, :nx], jac_xe[:, nx:]])
-        step = ca.Function('fes_mpc_step_' + model.name, [x, e, w0, w1], [xn])
+        xn = model.step(x, e_prev, e_cur, w0, w1)
+        # One Jacobian with respect to (x, e_prev, e_cur) together: the forward sweeps share
+        # the model's subexpressions (2.4x fewer operations than separate Jacobians).
+        jac_xe = ca.jacobian(xn, ca.vertcat(x, e_prev, e_cur))
+        step_lin = ca.Function('fes_mpc_step_lin_' + model.name, [x, e_prev, e_cur, w0, w1],
+                               [xn, jac_xe[:, :nx], jac_xe[:, nx:nx + NU],
+                                jac_xe[:, nx + NU:]])
+        step = ca.Function('fes_mpc_step_' + model.name, [x, e_prev, e_cur, w0, w1], [xn])
         u = ca.MX.sym('u', NU, n)
         x0 = ca.MX.sym('x0', nx)
         past = ca.MX.sym('past', NU, model.max_delay)
@@ -353,33 +404,27 @@ class FastSolver:
         lam = ca.MX.sym('lam', 2)
         xk = x0
         xr = x0
-        xs, xrs = [xk], [xr]
-        sens = ca.MX(nx, 0)
+        xrs = [xr]
+        # Sensitivity of the state to the flat decisions (step-major), sparse: a command only
+        # influences the states after it acts.
+        sens = ca.MX(nx, NU * n)
         hip_rows, knee_rows, hips, knees = [], [], [], []
         for k in range(n):
-            ek = model.effective_excitation(u, past, k)
-            xk, a_k, b_k = step_lin(xk, ek, w[:, k], w[:, k + 1])
-            xr = step(xr, ek, w[:, k], w[:, k + 1])
-            xs.append(xk)
+            ep, ec = model.effective_excitation(u, past, k)
+            sel_prev, sel_cur = model.selection(k, n)
+            xk, a_k, bp_k, bc_k = step_lin(xk, ep, ec, w[:, k], w[:, k + 1])
+            xr = step(xr, ep, ec, w[:, k], w[:, k + 1])
             xrs.append(xr)
-            sens = ca.horzcat(ca.mtimes(a_k, sens), b_k)
-            pad = ca.MX(1, NU * (n - k - 1))
-            hip_rows.append(ca.horzcat(sens[X_THIGH, :], pad))
-            knee_rows.append(ca.horzcat(sens[X_KNEE, :], pad))
+            sens = (ca.mtimes(a_k, sens) + ca.mtimes(bp_k, sel_prev)
+                    + ca.mtimes(bc_k, sel_cur))
+            hip_rows.append(sens[X_THIGH, :])
+            knee_rows.append(sens[X_KNEE, :])
             hip, knee = joint_angles(xk, w[:, k + 1])
             hips.append(hip)
             knees.append(knee)
-        # Commands (step m, muscle i) act as the effective input of step m + d_i: pick the
-        # columns (commands acting beyond the horizon have none).
         w_hip = ca.sqrt(lam[0] * h) / norm[0]
         w_knee = ca.sqrt(h) / norm[1]
-        jac_e = ca.vertcat(-w_hip * ca.vertcat(*hip_rows), -w_knee * ca.vertcat(*knee_rows))
-        cols = []
-        for m in range(n):
-            for i in range(NU):
-                j = m + int(model.delay_steps[i])
-                cols.append(jac_e[:, j * NU + i] if j < n else ca.MX(2 * n, 1))
-        jac = ca.horzcat(*cols)
+        jac = ca.vertcat(-w_hip * ca.vertcat(*hip_rows), -w_knee * ca.vertcat(*knee_rows))
         r_y = ca.vertcat(w_hip * (ref[0, :].T - ca.vertcat(*hips)),
                          w_knee * (ref[1, :].T - ca.vertcat(*knees)))
         uv = ca.vec(u)
@@ -439,7 +484,7 @@ class FastSolver:
 
     @staticmethod
     def _bind(func, args, results):
-        """Evaluator of ``func`` reading ``args`` and writing ``results`` (numpy arrays)."""
+        """Bind ``func`` to numpy ``args`` and ``results``; return its evaluator."""
         buffer, evaluate = func.buffer()
         for i, arr in enumerate(args):
             buffer.set_arg(i, memoryview(arr))
@@ -560,8 +605,8 @@ class IpoptSolver:
         hips, knees = [], []
         x_prev = sym.x0
         for k in range(n):
-            e = model.effective_excitation(u, sym.past, k)
-            gaps.append(model.step(x_prev, e, sym.w[:, k], sym.w[:, k + 1]) - xv[:, k])
+            ep, ec = model.effective_excitation(u, sym.past, k)
+            gaps.append(model.step(x_prev, ep, ec, sym.w[:, k], sym.w[:, k + 1]) - xv[:, k])
             hip, knee = joint_angles(xv[:, k], sym.w[:, k + 1])
             hips.append(hip)
             knees.append(knee)
@@ -579,7 +624,7 @@ class IpoptSolver:
         xr = sym.x0
         rolled = [xr]
         for k in range(n):
-            xr = model.step(xr, model.effective_excitation(u, sym.past, k), sym.w[:, k],
+            xr = model.step(xr, *model.effective_excitation(u, sym.past, k), sym.w[:, k],
                             sym.w[:, k + 1])
             rolled.append(xr)
         self.roll = ca.Function('roll', [ca.vec(u), sym.p], [ca.horzcat(*rolled)])

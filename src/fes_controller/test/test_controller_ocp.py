@@ -230,17 +230,31 @@ def test_bounds_always_hold_under_extreme_references(able_model):
 def test_commands_act_only_after_the_delay(able_model):
     model = PredictionModel.from_leg_model(able_model, 'full', 0.02, 4)
     fast = FastSolver(model, MpcSettings())
-    assert np.all(model.delay_steps == np.ceil(able_model.delay_s / 0.02 - 1e-9))
+    # 30 ms = 1 whole step + 2 of the 4 substeps; two commands are in flight.
+    np.testing.assert_allclose(able_model.delay_s, 0.030)
+    assert np.all(model.delay_whole_steps == 1) and np.all(model.delay_split_substeps == 2)
+    assert np.all(model.delay_steps == 2) and model.max_delay == 2
     x0 = np.zeros(12)
     data = ProblemData(x0=x0, past_excitation=np.zeros((4, model.max_delay)),
                        w=np.zeros((26, 8)), reference=np.zeros((25, 2)),
                        angle_max_rad=(0.4, 1.1))
     rest = fast.rollout(np.zeros(100), data)
     full_on = fast.rollout(np.ones(100), data)
-    d = int(model.delay_steps.min())
-    # Up to the delay the commands have not reached the muscles: identical predictions.
-    np.testing.assert_array_equal(rest[:d + 1], full_on[:d + 1])
-    assert np.max(np.abs(full_on[d + 1, 4::2] - rest[d + 1, 4::2])) > 1e-4
+    # Up to 30 ms the commands have not reached the muscles: identical predictions at 0 and
+    # 20 ms; at 40 ms the muscles have been driven for 10 ms: the critically damped response
+    # 1 - (1 + om t) exp(-om t) of eq. 4 at t = 10 ms (RK4 on a linear ODE: 1e-7 accurate).
+    np.testing.assert_array_equal(rest[:2], full_on[:2])
+    om = 2 * np.pi * able_model.pole_hz
+    t = 0.010
+    np.testing.assert_allclose(full_on[2, 4::2] - rest[2, 4::2],
+                               1 - (1 + om * t) * np.exp(-om * t), rtol=1e-5)
+    # The most recent command (sent at -20 ms, held to 0) reaches the muscles at 10 ms: it
+    # acts over the last 10 ms of step 0; the one before it (here 0) over the first 10 ms.
+    data.past_excitation = np.array([[0.0, 1.0]] * 4)
+    one_sent = fast.rollout(np.zeros(100), data)
+    assert np.all(one_sent[1, 4::2] > 1e-5)
+    np.testing.assert_allclose(one_sent[1, 4::2], 1 - (1 + om * t) * np.exp(-om * t),
+                               rtol=1e-5)
 
 
 def test_bad_settings_are_named():

@@ -82,7 +82,8 @@ def test_commands_enter_the_delay_buffer_in_order(standin_model):
 
 def test_activation_estimate_follows_the_model_step_response(standin_model):
     # With a constant command the open-loop estimate approaches it like the model's 2nd-order
-    # critically damped response delayed by ceil(delay / step) steps.
+    # critically damped response delayed by the muscle's delay (30 ms: 1.5 steps, the RK4
+    # substep grid is 5 ms).
     ctrl = MpcController(standin_model, MpcSettings(horizon_steps=5, compile_c=False))
     w = np.zeros(8)
     x = np.zeros(4)
@@ -93,7 +94,9 @@ def test_activation_estimate_follows_the_model_step_response(standin_model):
     ctrl.reset()
     for _ in range(5):
         ctrl._advance(x, w, w, np.full(4, 1.0))
-    t = 0.02 * (5 - 2)
+    delay = ctrl.prediction.delay_model_s[0]
+    np.testing.assert_allclose(delay, standin_model.delay_s[0], atol=1e-12)
+    t = 0.02 * 5 - delay
     expected = 1 - np.exp(-om * t) * (1 + om * t)
     np.testing.assert_allclose(ctrl.activation_state[0], expected, rtol=2e-3)
 
