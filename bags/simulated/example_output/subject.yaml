@@ -1,7 +1,7 @@
-# Subject profile written by `identify` (fes_model.identification), 2026-12-13 10:39 UTC.
+# Subject profile written by `identify` (fes_model.identification), 2026-12-13 10:42 UTC.
 # Identified from isokinetic test bag(s): bags/simulated/isokinetic_knee_extensor
 # Prior (initial guesses, unidentified values): bags/simulated/example_output/subject.yaml
-# isokinetic: R^2 = 0.9991, RMS residual 0.594 N m
+# isokinetic: R^2 = 0.9991, RMS residual 0.592 N m
 name: paraplegic_t10_identified
 description: Paraplegic (incomplete T10), modelled as the 75 kg / 1.75 m adult with
   50 % of the able-bodied joint torques, faster activation (SCI quadriceps torque
@@ -114,8 +114,8 @@ muscles:
       a1_per_rad: 1.3608378074058047
       a2_per_rad2: -0.6283988236471583
     torque_velocity:
-      b1_s_per_rad: -0.2203873647348189
-      max_factor: 1.4003373224260096
+      b1_s_per_rad: -0.22038695877795067
+      max_factor: 1.4003589560760785
     activation:
       pole_hz: 2.2023042957168397
       delay_s: 0.029835973754758185

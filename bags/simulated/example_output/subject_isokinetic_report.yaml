@@ -2,21 +2,21 @@ prior_profile: bags/simulated/example_output/subject.yaml
 output_profile: bags/simulated/example_output/subject.yaml
 fits:
 - test_kind: isokinetic
-  r_squared: 0.9991082916951609
-  rms_residual: 0.594353849556757
+  r_squared: 0.9991109770509542
+  rms_residual: 0.5922069540887005
   residual_unit: N m
-  n_samples: 2548
-  n_effective: 2195.563818648342
+  n_samples: 2662
+  n_effective: 2300.283954873277
   converged: true
   not_identifiable: []
   warnings: []
   estimates:
     muscles.knee_extensor.torque_velocity.b1_s_per_rad:
-      value: -0.2203873647348189
-      std_error: 0.00019538952143203695
+      value: -0.22038695877795067
+      std_error: 0.00019440447754310385
       ci95:
-      - -0.22077053267862892
-      - -0.22000419679100888
+      - -0.2207681854065521
+      - -0.22000573214934924
       initial: -0.165
       bounds:
       - -2.0
@@ -25,11 +25,11 @@ fits:
       identifiable: true
       reason: ''
     knee_extensor.strength_scale:
-      value: 1.0003132557952878
-      std_error: 0.00020592810813905343
+      value: 1.0002978023097067
+      std_error: 0.0002012864256046422
       ci95:
-      - 0.9999094211925414
-      - 1.0007170903980342
+      - 0.9999030802004925
+      - 1.0006925244189209
       initial: 1.0
       bounds:
       - 0.2
@@ -38,11 +38,11 @@ fits:
       identifiable: true
       reason: ''
     muscles.knee_extensor.torque_velocity.max_factor:
-      value: 1.4003373224260096
-      std_error: 0.0006724980108299252
+      value: 1.4003589560760785
+      std_error: 0.0006669717821941412
       ci95:
-      - 1.399018522532661
-      - 1.4016561223193582
+      - 1.3990510263045444
+      - 1.4016668858476127
       initial: 1.5
       bounds:
       - 1.0

@@ -229,13 +229,22 @@ def identify_isokinetic(recordings, prior, settings=None):
                 idx = idx[inside]
                 base = np.polyval(coeff, angle[idx] - centre)
             else:
-                before = [r for r in rests if r['slice'].stop <= sl.start
-                          and abs(np.mean(angle[r['slice']]) - np.mean(angle[idx])) < 0.05]
-                if not before:
-                    continue
-                r = before[-1]['slice']
-                half = r.start + (r.stop - r.start) // 2
-                base = np.full(idx.size, float(np.mean(torque[half:r.stop])))
+                # Baseline: the unstimulated part of the same still run before the contraction
+                # (its last half), else an earlier rest at the same angle.
+                pre = np.arange(sl.start, idx[0])
+                pre = pre[u_m[pre] <= 0.0]
+                if pre.size and t[pre[-1]] - t[pre[0]] >= settings.min_window_s:
+                    pre = pre[pre.size // 2:]
+                    base_value = float(np.mean(torque[pre]))
+                else:
+                    before = [r for r in rests if r['slice'].stop <= sl.start and abs(
+                        np.mean(angle[r['slice']]) - np.mean(angle[idx])) < 0.05]
+                    if not before:
+                        continue
+                    r = before[-1]['slice']
+                    half = r.start + (r.stop - r.start) // 2
+                    base_value = float(np.mean(torque[half:r.stop]))
+                base = np.full(idx.size, base_value)
             rows['angle'].append(angle[idx])
             rows['v_short'].append(np.full(idx.size, sign * w['velocity']))
             rows['u'].append(u_m[idx])
