@@ -74,3 +74,16 @@ def test_autocorrelation_time_of_white_and_smoothed_noise():
     smooth = np.convolve(white, np.ones(10) / 10.0, mode='valid')
     # A 10-sample moving average of white noise has tau = 10 (sum of its triangular ACF).
     assert autocorrelation_time(smooth) == pytest.approx(10.0, rel=0.15)
+
+
+def test_select_muscle_names_the_problem():
+    from fes_model.identification.fitting import select_muscle
+    names = ('hip_flexor', 'hip_extensor', 'knee_flexor', 'knee_extensor')
+    assert select_muscle('bag', [3], None, 'x parameters', names) == 3
+    assert select_muscle('bag', [1, 3], 1, 'x parameters', names) == 1
+    with pytest.raises(IdentificationError, match='knee_flexor is never stimulated; its x'):
+        select_muscle('bag', [3], 2, 'x parameters', names)
+    with pytest.raises(IdentificationError, match='no stimulation.*x parameters'):
+        select_muscle('bag', [], None, 'x parameters', names)
+    with pytest.raises(IdentificationError, match='hip_extensor, knee_extensor.*--muscle'):
+        select_muscle('bag', [1, 3], None, 'x parameters', names)

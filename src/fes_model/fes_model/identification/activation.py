@@ -28,7 +28,7 @@ from scipy import signal
 
 from fes_model.conventions import MUSCLE_JOINT, MUSCLE_NAMES, MUSCLE_SIGN, NUM_MUSCLES
 from fes_model.identification.fitting import (IdentificationError, ParameterSpec,
-                                              fit_least_squares, _warn)
+                                              fit_least_squares, _warn, select_muscle)
 from fes_model.identification.recording import hold_values
 from fes_model.identification.signals import check_sampling
 
@@ -105,23 +105,9 @@ def identify_activation(recording, prior, settings=None):
             'not identifiable; record the bridge output')
     q = stim.charge_nc()
     stimulated = [m for m in range(NUM_MUSCLES) if np.any(q[:, m] > 0.0)]
-    if settings.muscle is not None:
-        muscle = int(settings.muscle)
-        if muscle not in stimulated:
-            raise IdentificationError(
-                f'{rec.source}: {MUSCLE_NAMES[muscle]} is never stimulated; its activation and '
-                'recruitment parameters are not identifiable from this recording')
-    elif len(stimulated) == 1:
-        muscle = stimulated[0]
-    elif not stimulated:
-        raise IdentificationError(
-            f'{rec.source}: every delivered pulse width is 0: no stimulation, so '
-            'activation.pole_hz, activation.delay_s and recruitment.* are not identifiable')
-    else:
-        raise IdentificationError(
-            f'{rec.source}: several muscles are stimulated ('
-            + ', '.join(MUSCLE_NAMES[m] for m in stimulated)
-            + '); stimulate one muscle per test or choose one with --muscle')
+    muscle = select_muscle(rec.source, stimulated, settings.muscle,
+                           'activation.pole_hz, activation.delay_s and recruitment.* parameters',
+                           MUSCLE_NAMES)
     name = MUSCLE_NAMES[muscle]
     joint = MUSCLE_JOINT[muscle]
     torque = rec.joint_torque('hip' if joint == 0 else 'knee')

@@ -326,3 +326,43 @@ def derived_estimate(name, func, result, unit='', names=None, step=1e-6):
     return ParameterEstimate(name=name, value=base, std_error=se, ci_low=base - 1.96 * se,
                              ci_high=base + 1.96 * se, initial=float('nan'),
                              lower=-math.inf, upper=math.inf, unit=unit)
+
+
+def select_muscle(source, stimulated, requested, parameters, names):
+    """Return the one muscle a single-muscle test identifies, or raise naming the problem.
+
+    Parameters
+    ----------
+    source : str
+        The recording (for the message).
+    stimulated : list of int
+        Muscles with any stimulation in the recording.
+    requested : int or None
+        The muscle asked for (``--muscle``), None to take the only stimulated one.
+    parameters : str
+        What the test identifies (for the message), e.g. ``'torque_velocity parameters'``.
+    names : sequence of str
+        Muscle names by index.
+
+    Returns
+    -------
+    int
+        Index of the muscle.
+    """
+    if requested is not None:
+        muscle = int(requested)
+        if muscle not in stimulated:
+            raise IdentificationError(
+                f'{source}: {names[muscle]} is never stimulated; its {parameters} are not '
+                'identifiable from this recording')
+        return muscle
+    if len(stimulated) == 1:
+        return stimulated[0]
+    if not stimulated:
+        raise IdentificationError(
+            f'{source}: no stimulation (every excitation / pulse width is 0), so the '
+            f'{parameters} are not identifiable; stimulate the muscle during the test')
+    raise IdentificationError(
+        f'{source}: several muscles are stimulated ('
+        + ', '.join(names[m] for m in stimulated)
+        + '); stimulate one muscle per test or choose one with --muscle')

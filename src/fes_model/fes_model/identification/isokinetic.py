@@ -35,7 +35,7 @@ import numpy as np
 from fes_model.conventions import MUSCLE_JOINT, MUSCLE_NAMES, MUSCLE_SIGN, NUM_MUSCLES
 from fes_model.dynamics import torque_angle_factor
 from fes_model.identification.fitting import (IdentificationError, ParameterSpec,
-                                              fit_least_squares, _warn)
+                                              fit_least_squares, _warn, select_muscle)
 from fes_model.identification.isometric import excitation_of
 from fes_model.identification.signals import check_sampling, lowpass
 
@@ -161,23 +161,9 @@ def identify_isokinetic(recordings, prior, settings=None):
         u = excitation_of(rec, prior)
         data.append((rec, u))
     stimulated = sorted({m for _, u in data for m in range(NUM_MUSCLES) if np.any(u[:, m] > 0)})
-    if settings.muscle is not None:
-        muscle = int(settings.muscle)
-        if muscle not in stimulated:
-            raise IdentificationError(
-                f'{source}: {MUSCLE_NAMES[muscle]} is never stimulated; its torque_velocity '
-                'parameters are not identifiable from this recording')
-    elif len(stimulated) == 1:
-        muscle = stimulated[0]
-    elif not stimulated:
-        raise IdentificationError(
-            f'{source}: no stimulation (every excitation is 0), so muscles.*.torque_velocity '
-            'is not identifiable; stimulate the muscle during the sweeps')
-    else:
-        raise IdentificationError(
-            f'{source}: several muscles are stimulated ('
-            + ', '.join(MUSCLE_NAMES[m] for m in stimulated)
-            + '); stimulate one muscle per test or choose one with --muscle')
+    muscle = select_muscle(source, stimulated, settings.muscle,
+                           'torque_velocity.b1_s_per_rad and max_factor parameters',
+                           MUSCLE_NAMES)
     name = MUSCLE_NAMES[muscle]
     joint = MUSCLE_JOINT[muscle]
     sign = MUSCLE_SIGN[muscle]
