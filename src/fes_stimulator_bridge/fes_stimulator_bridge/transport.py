@@ -120,6 +120,11 @@ def _output_queue_bytes(fd: int) -> int:
 class SerialLink(Link):
     """ScienceMode2 serial link over pyserial (460800 baud, 8 data bits, even parity, 1 stop).
 
+    The line settings are class attributes (``baud_rate``, ``parity``, ``stop_bits``,
+    ``rtscts``; pyserial's values) so that another protocol's link only overrides them (see
+    :class:`fes_stimulator_bridge.transport_sm1.ScienceMode1SerialLink`); opening, the bounded
+    write, reading and closing are the same for every protocol.
+
     :meth:`write` does not use pyserial's ``Serial.write`` + ``flush``: ``Serial.write`` raises
     ``Write timeout`` after ``os.write`` has already taken every byte whenever the calling thread
     was not scheduled for longer than the time-out (a loaded machine, or another thread holding
@@ -136,6 +141,14 @@ class SerialLink(Link):
         Monotonic clock, s.
     """
 
+    #: Line settings (pyserial values: ``serial.PARITY_EVEN`` is 'E', ``STOPBITS_ONE`` is 1).
+    baud_rate = sm2.BAUD_RATE
+    parity = 'E'
+    stop_bits = 1
+    rtscts = False
+    #: What to check is connected, named in the error of a failed open.
+    device_name = 'device'
+
     def __init__(self, port: str, write_timeout_s: float = WRITE_TIMEOUT_S,
                  clock: Callable[[], float] = time.monotonic):
         if not write_timeout_s > 0.0:
@@ -151,23 +164,25 @@ class SerialLink(Link):
         port = serial.Serial()
         port.port = self.port
         # Opened at 9600 baud first, then switched: a pty that a previous session left at
-        # 460800 8E1 rejects pyserial's one-step configuration (EINVAL); real ports accept both.
+        # another setting (e.g. 460800 8E1) rejects pyserial's one-step configuration (EINVAL);
+        # real ports accept both.
         port.baudrate = 9600
         port.bytesize = serial.EIGHTBITS
-        port.parity = serial.PARITY_EVEN
-        port.stopbits = serial.STOPBITS_ONE
+        port.parity = self.parity
+        port.stopbits = self.stop_bits
         port.timeout = 0.02
         port.write_timeout = self.write_timeout_s  # unused: write() is our own
-        port.rtscts = False
+        port.rtscts = self.rtscts
         port.xonxoff = False
         try:
             port.open()
-            port.baudrate = sm2.BAUD_RATE
+            port.baudrate = self.baud_rate
             port.reset_input_buffer()
         except (serial.SerialException, OSError, ValueError, termios.error) as exc:
             port.close()
             raise TransportError(f'cannot open serial port {self.port!r}: {exc}; check the '
-                                 f'serial_port parameter and that the device is connected')
+                                 f'serial_port parameter and that the {self.device_name} is '
+                                 f'connected')
         self._serial = port
 
     def write(self, data: bytes) -> None:
@@ -297,7 +312,139 @@ class DeviceLink(Link):
         """Nothing to release."""
 
 
-class ScienceMode2Transport(Transport):
+class HostTransport(Transport):
+    """What every protocol host here does alike over a :class:`Link` (template for subclasses).
+
+    Shared: the first fault latches (:meth:`fault`; only closing and opening again clears it), a
+    reader thread reads the link in a loop (a read error is a lost device), a second
+    protocol-specific thread (keep-alive or dead-man) runs beside it, a write error is a lost
+    device, :meth:`close` sends a stop when the protocol needs one (a confirmed stop, or one
+    without waiting for its ack when already faulted), then stops the threads and closes the
+    link; every frame is logged through ``on_frame``.
+
+    Subclasses supply the protocol:
+
+    - ``_process(data)``: parse the bytes of one read (reader thread);
+    - ``_on_fault(code, first)``: wake the waiting caller and send a stop after a fault;
+    - ``_stop_without_ack()``: a best-effort stop that does not wait for an ack;
+    - ``_stop_needed_on_close()``: whether :meth:`close` must send a stop;
+    - optional ``_reader_pass_done(started_s)`` (after each read) and ``_on_close()`` (after the
+      threads stopped, before the link closes).
+
+    Parameters
+    ----------
+    link : Link
+        The byte link.
+    name : str
+        Transport name reported in the status.
+    on_frame : FrameCallback or None
+        Called for every frame written or read.
+    ack_timeout_s : float
+        Time-out of each acknowledgement, s.
+    """
+
+    def __init__(self, link: Link, name: str, on_frame: Optional[FrameCallback],
+                 ack_timeout_s: float):
+        self.link = link
+        self.name = name
+        self.on_frame = on_frame
+        self.ack_timeout_s = ack_timeout_s
+        self._cmd_lock = threading.Lock()
+        self._state_lock = threading.Lock()
+        self._write_lock = threading.Lock()
+        self._fault: Optional[TransportFault] = None
+        self._running = False
+        self._opened = False
+        self._stimulating = False
+        self._threads: List[threading.Thread] = []
+        self.frames_sent = 0
+        self.frames_acknowledged = 0
+        self.frames_received = 0
+
+    # -- protocol hooks -------------------------------------------------------------------------
+    def _process(self, data: bytes) -> None:
+        raise NotImplementedError
+
+    def _on_fault(self, code: int, first: bool) -> None:
+        raise NotImplementedError
+
+    def _stop_without_ack(self) -> None:
+        raise NotImplementedError
+
+    def _stop_needed_on_close(self) -> bool:
+        raise NotImplementedError
+
+    def _reader_pass_done(self, started_s: float) -> None:
+        """Run after each read of the reader thread (``started_s``: when the read began)."""
+
+    def _on_close(self) -> None:
+        """Run by :meth:`close` after the threads stopped, before the link is closed."""
+
+    # -- shared ---------------------------------------------------------------------------------
+    def _emit_frame(self, direction: int, name: str, packet_number: int, raw: bytes) -> None:
+        if self.on_frame is not None:
+            self.on_frame(direction, name, packet_number, raw, time.monotonic_ns())
+
+    def fault(self) -> Optional[TransportFault]:
+        """Return the latched fault, or None."""
+        return self._fault
+
+    def _set_fault(self, code: int, reason: str) -> None:
+        """Latch the first fault; the protocol's ``_on_fault`` wakes waiters and stops."""
+        with self._state_lock:
+            first = self._fault is None
+            if first:
+                self._fault = TransportFault(code, reason)
+        self._on_fault(code, first)
+
+    def _device_lost(self, exc: OSError) -> None:
+        self._set_fault(safety.FAULT_DEVICE_LOST,
+                        f'device lost: {exc}; reconnect it and call the reset service')
+
+    def _reader(self) -> None:
+        while self._running:
+            started_s = time.monotonic()
+            try:
+                data = self.link.read(0.02)
+            except OSError as exc:
+                if self._running:
+                    self._device_lost(exc)
+                return
+            if data:
+                self._process(data)
+            self._reader_pass_done(started_s)
+
+    def _start_threads(self, watch, watch_name: str) -> None:
+        """Start the reader thread and the protocol's ``watch`` thread (named ``watch_name``)."""
+        self._running = True
+        self._threads = [threading.Thread(target=self._reader, daemon=True,
+                                          name=f'{self.name}-reader'),
+                         threading.Thread(target=watch, daemon=True,
+                                          name=f'{self.name}-{watch_name}')]
+        for thread in self._threads:
+            thread.start()
+
+    def close(self) -> None:
+        """Send a stop if the protocol needs one, stop the threads and close the link."""
+        if self._opened and self._stop_needed_on_close():
+            try:
+                if self._fault is None:
+                    self.stop()
+                else:
+                    self._stop_without_ack()
+            except TransportFault:
+                pass
+        self._running = False
+        self._opened = False
+        for thread in self._threads:
+            if thread is not threading.current_thread():
+                thread.join(timeout=1.0)
+        self._threads = []
+        self._on_close()
+        self.link.close()
+
+
+class ScienceMode2Transport(HostTransport):
     """ScienceMode2 host over a :class:`Link` (see the module docstring).
 
     Parameters
@@ -322,16 +469,10 @@ class ScienceMode2Transport(Transport):
         if keepalive_s > sm2.WATCHDOG_TIMEOUT_S / 2:
             raise ValueError(f'keepalive_s {keepalive_s} s exceeds half the device watchdog '
                              f'time-out ({sm2.WATCHDOG_TIMEOUT_S / 2} s)')
-        self.link = link
-        self.name = name
-        self.on_frame = on_frame
-        self.ack_timeout_s = ack_timeout_s
+        super().__init__(link, name, on_frame, ack_timeout_s)
         self.init_timeout_s = init_timeout_s
         self.keepalive_s = keepalive_s
         self._pn = 0
-        self._cmd_lock = threading.Lock()
-        self._state_lock = threading.Lock()
-        self._write_lock = threading.Lock()
         self._acks = {}
         self._ack_events = {}
         self._init_event = threading.Event()
@@ -340,31 +481,20 @@ class ScienceMode2Transport(Transport):
         # that had arrived by then has been parsed and handled (acks set their events).
         self._reader_pass_s = 0.0
         self._reader_cond = threading.Condition()
-        self._fault: Optional[TransportFault] = None
-        self._running = False
-        self._opened = False
-        self._stimulating = False
         self._last_tx_s = 0.0
-        self._threads: List[threading.Thread] = []
         self._parser = sm2.FrameParser()
-        self.frames_sent = 0
-        self.frames_acknowledged = 0
-        self.frames_received = 0
         self.device_version: Optional[int] = None
         self.keepalive_times: List[float] = []
 
     # -- helpers --------------------------------------------------------------------------------
     def _log(self, direction: int, raw: bytes, packet: Optional[sm2.Packet]) -> None:
-        if self.on_frame is not None:
-            name = packet.name if packet is not None else 'Invalid'
-            pn = packet.packet_number if packet is not None else 0
-            self.on_frame(direction, name, pn, raw, time.monotonic_ns())
+        if packet is None:
+            self._emit_frame(direction, 'Invalid', 0, raw)
+        else:
+            self._emit_frame(direction, packet.name, packet.packet_number, raw)
 
-    def _set_fault(self, code: int, reason: str) -> None:
-        with self._state_lock:
-            first = self._fault is None
-            if first:
-                self._fault = TransportFault(code, reason)
+    def _on_fault(self, code: int, first: bool) -> None:
+        """Wake every waiter; on the first fault send a stop (without waiting for its ack)."""
         for event in list(self._ack_events.values()):
             event.set()
         self._init_event.set()
@@ -395,9 +525,11 @@ class ScienceMode2Transport(Transport):
         self._log(DIRECTION_TO_DEVICE, frame,
                   sm2.Packet(packet_number, sm2.STOP_CHANNEL_LIST_MODE, b''))
 
-    def fault(self) -> Optional[TransportFault]:
-        """Return the latched fault, or None."""
-        return self._fault
+    _stop_without_ack = _best_effort_stop
+
+    def _stop_needed_on_close(self) -> bool:
+        """Stop on close only while stimulating (the device's watchdog is the backstop)."""
+        return self._stimulating
 
     def _write(self, command: int, data: bytes = b'', packet_number: Optional[int] = None
                ) -> int:
@@ -414,8 +546,7 @@ class ScienceMode2Transport(Transport):
             except OSError as exc:
                 failure = exc
         if failure is not None:  # outside the write lock: the fault sends a stop
-            self._set_fault(safety.FAULT_DEVICE_LOST,
-                            f'device lost: {failure}; reconnect it and call the reset service')
+            self._device_lost(failure)
             raise self._fault
         self._log(DIRECTION_TO_DEVICE, frame, sm2.Packet(packet_number, command, data))
         return packet_number
@@ -475,22 +606,11 @@ class ScienceMode2Transport(Transport):
         return event.is_set() and self._fault is None
 
     # -- threads --------------------------------------------------------------------------------
-    def _reader(self) -> None:
-        while self._running:
-            started_s = time.monotonic()
-            try:
-                data = self.link.read(0.02)
-            except OSError as exc:
-                if self._running:
-                    self._set_fault(safety.FAULT_DEVICE_LOST,
-                                    f'device lost: {exc}; reconnect it and call the reset '
-                                    f'service')
-                return
-            if data:
-                self._process(data)
-            with self._reader_cond:
-                self._reader_pass_s = started_s
-                self._reader_cond.notify_all()
+    def _reader_pass_done(self, started_s: float) -> None:
+        """Record that every byte that had arrived by ``started_s`` has been handled."""
+        with self._reader_cond:
+            self._reader_pass_s = started_s
+            self._reader_cond.notify_all()
 
     def _process(self, data: bytes) -> None:
         garbage_before = self._parser.garbage_bytes
@@ -562,13 +682,7 @@ class ScienceMode2Transport(Transport):
         self._parser = sm2.FrameParser()
         self._init_event.clear()
         self.link.open()
-        self._running = True
-        self._threads = [threading.Thread(target=self._reader, daemon=True,
-                                          name=f'{self.name}-reader'),
-                         threading.Thread(target=self._keepalive, daemon=True,
-                                          name=f'{self.name}-keepalive')]
-        for thread in self._threads:
-            thread.start()
+        self._start_threads(self._keepalive, 'keepalive')
         if not self._init_event.wait(self.init_timeout_s) or self._fault is not None:
             reason = (self._fault.reason if self._fault else
                       f'no Init from the device within {self.init_timeout_s:.1f} s')
@@ -595,24 +709,6 @@ class ScienceMode2Transport(Transport):
         """Send StopChannelListMode and wait for its ack."""
         self._stimulating = False
         self._command(sm2.STOP_CHANNEL_LIST_MODE)
-
-    def close(self) -> None:
-        """Send a stop if still stimulating, stop the threads and close the link."""
-        if self._opened and self._stimulating:
-            try:
-                if self._fault is None:
-                    self.stop()
-                else:
-                    self._best_effort_stop()
-            except TransportFault:
-                pass
-        self._running = False
-        self._opened = False
-        for thread in self._threads:
-            if thread is not threading.current_thread():
-                thread.join(timeout=1.0)
-        self._threads = []
-        self.link.close()
 
 
 def make_mock_transport(on_frame: Optional[FrameCallback] = None,

@@ -48,9 +48,8 @@ from fes_stimulator_bridge import sciencemode1 as sm1
 from fes_stimulator_bridge import sciencemode2 as sm2
 from fes_stimulator_bridge.emulator_sm1 import RehaStimDevice
 from fes_stimulator_bridge.transport import (DeviceLink, DIRECTION_FROM_DEVICE,
-                                             DIRECTION_TO_DEVICE, FrameCallback, Link,
-                                             SerialLink, Transport, TransportError,
-                                             TransportFault)
+                                             DIRECTION_TO_DEVICE, FrameCallback, HostTransport,
+                                             Link, SerialLink, TransportError, TransportFault)
 
 #: The device does not document a response time; the RehaStim2 one (100 ms) is used.
 DEFAULT_ACK_TIMEOUT_S = 0.1
@@ -60,37 +59,20 @@ DEFAULT_HOST_DEADMAN_S = 1.2
 class ScienceMode1SerialLink(SerialLink):
     """ScienceMode1 serial link over pyserial: 115200 baud, 8N2, RTS/CTS (table 2).
 
+    Only the line settings differ from :class:`~fes_stimulator_bridge.transport.SerialLink`
+    (same opening, bounded write, reading and closing).
+
     Parameters
     ----------
     port : str
         Device path, e.g. ``/dev/ttyUSB0`` or a pty slave.
     """
 
-    def open(self) -> None:
-        """Open the port."""
-        import serial  # pyserial, imported here so the pure parts do not need it
-        import termios
-        port = serial.Serial()
-        port.port = self.port
-        # As for ScienceMode2: open at 9600 baud, then switch (a pty left at another setting
-        # rejects pyserial's one-step configuration).
-        port.baudrate = 9600
-        port.bytesize = serial.EIGHTBITS
-        port.parity = serial.PARITY_NONE
-        port.stopbits = serial.STOPBITS_TWO
-        port.timeout = 0.02
-        port.write_timeout = 0.1
-        port.rtscts = True
-        port.xonxoff = False
-        try:
-            port.open()
-            port.baudrate = sm1.BAUD_RATE
-            port.reset_input_buffer()
-        except (serial.SerialException, OSError, ValueError, termios.error) as exc:
-            port.close()
-            raise TransportError(f'cannot open serial port {self.port!r}: {exc}; check the '
-                                 f'serial_port parameter and that the RehaStim is connected')
-        self._serial = port
+    baud_rate = sm1.BAUD_RATE
+    parity = 'N'        # serial.PARITY_NONE
+    stop_bits = 2       # serial.STOPBITS_TWO
+    rtscts = True
+    device_name = 'RehaStim'
 
 
 def init_params(config: sm2.ChannelListConfig) -> sm1.InitParams:
@@ -125,7 +107,7 @@ def init_params(config: sm2.ChannelListConfig) -> sm1.InitParams:
     return params
 
 
-class ScienceMode1Transport(Transport):
+class ScienceMode1Transport(HostTransport):
     """ScienceMode1 host over a :class:`Link` (see the module docstring).
 
     Parameters
@@ -156,40 +138,21 @@ class ScienceMode1Transport(Transport):
             raise ValueError(f'ack_timeout_s {ack_timeout_s} must be positive')
         if not host_deadman_s > 0.0:
             raise ValueError(f'host_deadman_s {host_deadman_s} must be positive')
-        self.link = link
-        self.name = name
-        self.on_frame = on_frame
-        self.ack_timeout_s = ack_timeout_s
+        super().__init__(link, name, on_frame, ack_timeout_s)
         self.host_deadman_s = host_deadman_s
         self.pulse_modes = tuple(pulse_modes) if pulse_modes is not None else None
         self.params: Optional[sm1.InitParams] = None
-        self._cmd_lock = threading.Lock()
-        self._write_lock = threading.Lock()
-        self._state_lock = threading.Lock()
         self._pending_ident: Optional[int] = None
         self._ack: Optional[Tuple[int, bool]] = None
         self._ack_event = threading.Event()
-        self._fault: Optional[TransportFault] = None
-        self._running = False
-        self._opened = False
         self._link_open = False
-        self._stimulating = False
         self._last_update_s = 0.0
-        self._threads: List[threading.Thread] = []
-        self.frames_sent = 0
-        self.frames_acknowledged = 0
-        self.frames_received = 0
         self.emergency_stops_sent = 0
         self.sent: List[bytes] = []
 
     # -- helpers --------------------------------------------------------------------------------
     def _log(self, direction: int, name: str, raw: bytes) -> None:
-        if self.on_frame is not None:
-            self.on_frame(direction, name, 0, raw, time.monotonic_ns())
-
-    def fault(self) -> Optional[TransportFault]:
-        """Return the latched fault, or None."""
-        return self._fault
+        self._emit_frame(direction, name, 0, raw)
 
     def _raw_write(self, frame: bytes, name: str) -> None:
         with self._write_lock:
@@ -209,14 +172,23 @@ class ScienceMode1Transport(Transport):
             pass
         self._stimulating = False
 
-    def _set_fault(self, code: int, reason: str) -> None:
-        with self._state_lock:
-            if self._fault is not None:
-                return
-            self._fault = TransportFault(code, reason)
+    _stop_without_ack = _emergency_stop_frame
+
+    def _on_fault(self, code: int, first: bool) -> None:
+        """On the first fault wake the caller and send a stop (unless the device is gone)."""
+        if not first:
+            return
         self._ack_event.set()
         if code != safety.FAULT_DEVICE_LOST:
             self._emergency_stop_frame()
+
+    def _stop_needed_on_close(self) -> bool:
+        """Stop on close whenever the link is open: the device has no watchdog."""
+        return self._link_open
+
+    def _on_close(self) -> None:
+        self._stimulating = False
+        self._link_open = False
 
     def _command(self, frame: bytes, error_is_fault: bool = True) -> bool:
         """Send a command and wait for its acknowledgement.
@@ -243,9 +215,7 @@ class ScienceMode1Transport(Transport):
                 try:
                     self._raw_write(frame, name)
                 except OSError as exc:
-                    self._set_fault(safety.FAULT_DEVICE_LOST,
-                                    f'device lost: {exc}; reconnect it and call the reset '
-                                    f'service')
+                    self._device_lost(exc)
                     raise self._fault
                 if not self._ack_event.wait(self.ack_timeout_s):
                     self._set_fault(safety.FAULT_NO_ACK,
@@ -269,19 +239,10 @@ class ScienceMode1Transport(Transport):
         return True
 
     # -- threads --------------------------------------------------------------------------------
-    def _reader(self) -> None:
-        while self._running:
-            try:
-                data = self.link.read(0.02)
-            except OSError as exc:
-                if self._running:
-                    self._set_fault(safety.FAULT_DEVICE_LOST,
-                                    f'device lost: {exc}; reconnect it and call the reset '
-                                    f'service')
-                return
-            for byte in data:
-                self.frames_received += 1
-                self._handle_byte(byte)
+    def _process(self, data: bytes) -> None:
+        for byte in data:
+            self.frames_received += 1
+            self._handle_byte(byte)
 
     def _handle_byte(self, byte: int) -> None:
         raw = bytes((byte,))
@@ -342,13 +303,7 @@ class ScienceMode1Transport(Transport):
                     break
             except OSError:
                 break
-        self._running = True
-        self._threads = [threading.Thread(target=self._reader, daemon=True,
-                                          name=f'{self.name}-reader'),
-                         threading.Thread(target=self._deadman, daemon=True,
-                                          name=f'{self.name}-deadman')]
-        for thread in self._threads:
-            thread.start()
+        self._start_threads(self._deadman, 'deadman')
         try:
             # An error answer to this stop only means that nothing ran: not a fault.
             self._command(sm1.STOP_FRAME, error_is_fault=False)
@@ -402,26 +357,6 @@ class ScienceMode1Transport(Transport):
         """Send a channel list stop and wait for its acknowledgement."""
         self._stimulating = False
         self._command(sm1.STOP_FRAME)
-
-    def close(self) -> None:
-        """Send a stop (the device has no watchdog), stop the threads and close the link."""
-        if self._opened and self._link_open:
-            try:
-                if self._fault is None:
-                    self.stop()
-                else:
-                    self._emergency_stop_frame()
-            except TransportFault:
-                pass
-        self._running = False
-        self._opened = False
-        self._stimulating = False
-        for thread in self._threads:
-            if thread is not threading.current_thread():
-                thread.join(timeout=1.0)
-        self._threads = []
-        self._link_open = False
-        self.link.close()
 
 
 def make_sciencemode1_transport(port: str, on_frame: Optional[FrameCallback] = None,
