@@ -194,25 +194,45 @@ def run_script(emu, args, stop, on_tick=None):
         emu.stop()
 
 
-def main(argv: Optional[List[str]] = None) -> int:
-    """Run the emulator until SIGINT/SIGTERM; print the pty slave path first."""
-    parser = argparse.ArgumentParser(description='RehaStim2 ScienceMode2 emulator on a pty')
+def argument_parser(description: str, faults) -> argparse.ArgumentParser:
+    """Return the options both emulators' command lines share (``--link``, faults, times).
+
+    Parameters
+    ----------
+    description : str
+        The command line's description.
+    faults : sequence of str
+        The choices of ``--fault`` (what the emulated device can do wrong).
+    """
+    parser = argparse.ArgumentParser(description=description)
     parser.add_argument('--link', help='create a symbolic link to the pty slave here')
-    parser.add_argument('--fault', choices=FAULTS, help='fault to inject')
+    parser.add_argument('--fault', choices=faults, help='fault to inject')
     parser.add_argument('--fault-after-s', type=float, default=0.0,
                         help='seconds after start to inject --fault (default 0)')
     parser.add_argument('--vanish-after-s', type=float, default=None,
-                        help='close the pty after this many seconds (device disappears)')
+                        help='close the pty after this many seconds (the device disappears '
+                             'like an unplugged cable)')
     parser.add_argument('--duration-s', type=float, default=None,
                         help='exit after this many seconds')
-    parser.add_argument('--normal-priority', action='store_true',
-                        help='do not raise the scheduling priority (see raise_priority)')
+    return parser
+
+
+def parse_arguments(parser: argparse.ArgumentParser, argv: Optional[List[str]]):
+    """Parse and check the command line (exit status 2 with the reason on a bad value)."""
     args = parser.parse_args(argv)
     if args.fault_after_s < 0:
         parser.error('--fault-after-s must not be negative')
-    if not args.normal_priority:
-        print(f'scheduling: {raise_priority()}', file=sys.stderr, flush=True)
-    emu = Emulator(args.link)
+    return args
+
+
+def serve_command_line(emu, args, on_tick=None) -> int:
+    """Start ``emu`` on its pty, print the slave path, serve the script until SIGINT/SIGTERM.
+
+    Returns
+    -------
+    int
+        The exit status: 0, or 1 when the pty or the link cannot be created.
+    """
     stop = threading.Event()
 
     def _on_signal(signum, frame):
@@ -226,6 +246,19 @@ def main(argv: Optional[List[str]] = None) -> int:
         print(f'cannot create the pty or link: {exc}', file=sys.stderr)
         return 1
     print(path, flush=True)
+    run_script(emu, args, stop, on_tick)
+    return 0
+
+
+def main(argv: Optional[List[str]] = None) -> int:
+    """Run the emulator until SIGINT/SIGTERM; print the pty slave path first."""
+    parser = argument_parser('RehaStim2 ScienceMode2 emulator on a pty', FAULTS)
+    parser.add_argument('--normal-priority', action='store_true',
+                        help='do not raise the scheduling priority (see raise_priority)')
+    args = parse_arguments(parser, argv)
+    if not args.normal_priority:
+        print(f'scheduling: {raise_priority()}', file=sys.stderr, flush=True)
+    emu = Emulator(args.link)
     state = {'stimulating': False, 'watchdog_count': 0}
 
     def report_output(elapsed):
@@ -242,8 +275,7 @@ def main(argv: Optional[List[str]] = None) -> int:
             print(f'{elapsed:.3f} s: stimulation {"on" if stimulating else "off"}',
                   file=sys.stderr, flush=True)
 
-    run_script(emu, args, stop, report_output)
-    return 0
+    return serve_command_line(emu, args, report_output)
 
 
 if __name__ == '__main__':

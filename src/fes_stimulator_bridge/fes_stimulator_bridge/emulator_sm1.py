@@ -18,16 +18,14 @@ interface of :class:`fes_stimulator_bridge.emulator.Emulator` (``start``, ``inje
 ``clear_faults``, ``vanish``, ``stop``, ``device``).
 """
 
-import argparse
 import random
-import signal
 import sys
-import threading
 import time
 from typing import Callable, List, Optional, Tuple
 
 from fes_stimulator_bridge import sciencemode1 as sm1
-from fes_stimulator_bridge.emulator import Emulator, run_script
+from fes_stimulator_bridge.emulator import (argument_parser, Emulator, parse_arguments,
+                                            serve_command_line)
 
 FAULTS = ('no_ack', 'negative_ack', 'garbage', 'silent')
 
@@ -155,34 +153,9 @@ class Sm1Emulator(Emulator):
 
 def main(argv: Optional[List[str]] = None) -> int:
     """Run the emulator until SIGINT/SIGTERM; print the pty slave path first."""
-    parser = argparse.ArgumentParser(description='RehaStim ScienceMode1 emulator on a pty')
-    parser.add_argument('--link', help='create a symbolic link to the pty slave here')
-    parser.add_argument('--fault', choices=FAULTS, help='fault to inject')
-    parser.add_argument('--fault-after-s', type=float, default=0.0,
-                        help='seconds after start to inject --fault (default 0)')
-    parser.add_argument('--vanish-after-s', type=float, default=None,
-                        help='close the pty after this many seconds (unplugged cable)')
-    parser.add_argument('--duration-s', type=float, default=None,
-                        help='exit after this many seconds')
-    args = parser.parse_args(argv)
-    if args.fault_after_s < 0:
-        parser.error('--fault-after-s must not be negative')
-    emu = Sm1Emulator(args.link)
-    stop = threading.Event()
-
-    def _on_signal(signum, frame):
-        stop.set()
-
-    signal.signal(signal.SIGINT, _on_signal)
-    signal.signal(signal.SIGTERM, _on_signal)
-    try:
-        path = emu.start()
-    except OSError as exc:
-        print(f'cannot create the pty or link: {exc}', file=sys.stderr)
-        return 1
-    print(path, flush=True)
-    run_script(emu, args, stop)
-    return 0
+    parser = argument_parser('RehaStim ScienceMode1 emulator on a pty', FAULTS)
+    args = parse_arguments(parser, argv)
+    return serve_command_line(Sm1Emulator(args.link), args)
 
 
 if __name__ == '__main__':
