@@ -55,12 +55,13 @@ class MpcController:
     def __init__(self, leg_model, settings=None, solver=None):
         self.settings = (settings or MpcSettings()).validate()
         self.leg_model = leg_model
+        s = self.settings
         self.prediction = PredictionModel.from_leg_model(
-            leg_model, self.settings.model, self.settings.step_s, self.settings.substeps)
+            leg_model, s.model, s.step_s, s.substeps, s.command_latency_s)
         # The activation estimate always uses the full model's activation dynamics.
-        self._full = (self.prediction if self.settings.model == 'full' else
-                      PredictionModel.from_leg_model(leg_model, 'full', self.settings.step_s,
-                                                     self.settings.substeps))
+        self._full = (self.prediction if s.model == 'full' else
+                      PredictionModel.from_leg_model(leg_model, 'full', s.step_s, s.substeps,
+                                                     s.command_latency_s))
         self.solver = solver if solver is not None else make_solver(self.prediction,
                                                                     self.settings)
         self.reset()

@@ -123,6 +123,12 @@ class ControllerNode(Node):
         d('substeps', 4, ParameterDescriptor(
             description='RK4 substeps per prediction step', integer_range=_int_range(1, 20),
             read_only=True))
+        d('command_latency_s', 0.0, ParameterDescriptor(
+            description='Latency of the command path (controller -> bridge -> stimulator -> '
+                        "muscle) added to each muscle's delay in the prediction, s; measure it "
+                        "(loop_latency benchmark, or the stimulator's frames against the "
+                        'excitation stamps)',
+            floating_point_range=_float_range(0.0, 0.2), read_only=True))
         d('lambda1', 0.5, ParameterDescriptor(
             description='Eq. 8 weight of the normalised hip tracking error (dimensionless)',
             floating_point_range=_float_range(0.0, 1000.0)))
@@ -144,6 +150,7 @@ class ControllerNode(Node):
             horizon_steps=p('horizon_steps').value, step_s=p('step_s').value,
             lambda1=p('lambda1').value, lambda2=p('lambda2').value, model=p('model').value,
             solver=p('solver').value, substeps=p('substeps').value,
+            command_latency_s=p('command_latency_s').value,
             max_consecutive_failures=p('max_consecutive_failures').value)
         try:
             settings.validate()

@@ -70,6 +70,9 @@ class MpcSettings:
     solver: str = 'fast'
     # RK4 substeps per control step in the prediction.
     substeps: int = 4
+    # Latency of the command path (controller -> stimulator -> muscle) added to each muscle's
+    # physiological delay in the prediction, s.
+    command_latency_s: float = 0.0
     # SQP iterations per sample of the fast path (1 = real-time iteration).
     fast_iterations: int = 1
     # SQP iterations of the fast path when the warm start is cold (first sample, after a
@@ -103,6 +106,10 @@ class MpcSettings:
             if not 1 <= int(getattr(self, name)) <= 50:
                 raise ControllerConfigError(
                     f'{name} must be in [1, 50], got {getattr(self, name)}')
+        latency = float(self.command_latency_s)
+        if not (math.isfinite(latency) and 0.0 <= latency <= 0.2):
+            raise ControllerConfigError(
+                f'command_latency_s must be in [0, 0.2] s, got {self.command_latency_s}')
         if int(self.max_consecutive_failures) < 1:
             raise ControllerConfigError(
                 f'max_consecutive_failures must be >= 1, got {self.max_consecutive_failures}')
@@ -223,14 +230,18 @@ class PredictionModel:
                                 ['x', 'e_prev', 'e_cur', 'w0', 'w1'], ['xn'])
 
     @classmethod
-    def from_leg_model(cls, leg_model, kind, step_s, substeps=1):
-        """Prediction model of a ``fes_model.dynamics.LegModel``: 'full' or 'reduced'."""
+    def from_leg_model(cls, leg_model, kind, step_s, substeps=1, command_latency_s=0.0):
+        """Prediction model of a ``fes_model.dynamics.LegModel``: 'full' or 'reduced'.
+
+        ``command_latency_s`` (the command path's latency) is added to every muscle's delay.
+        """
+        delay_s = np.asarray(leg_model.delay_s, dtype=float) + float(command_latency_s)
         if kind == 'full':
             return cls(leg_model.f_full, getattr(leg_model, 'NX_FULL', NX_FULL),
-                       leg_model.delay_s, step_s, substeps, 'full')
+                       delay_s, step_s, substeps, 'full')
         if kind == 'reduced':
             return cls(leg_model.f_mech, getattr(leg_model, 'NX_MECH', NX_MECH),
-                       leg_model.delay_s, step_s, substeps, 'reduced')
+                       delay_s, step_s, substeps, 'reduced')
         raise ControllerConfigError(f"model must be one of {MODELS}, got '{kind}'")
 
     def command_index(self, k):

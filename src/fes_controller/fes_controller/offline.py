@@ -185,7 +185,7 @@ def solve_whole_trial(profile, trajectory, duration_s=None, plant_profile=None,
     t0 = float(trajectory.time_s[0])
     total = trajectory.duration_s if duration_s is None else float(duration_s)
     n = int(math.floor(total / h + 1e-9))
-    model = PredictionModel.from_leg_model(leg, s.model, h, s.substeps)
+    model = PredictionModel.from_leg_model(leg, s.model, h, s.substeps, s.command_latency_s)
     whole = replace(s, horizon_steps=n, solver='ipopt',
                     ipopt_max_iter=max(s.ipopt_max_iter, 1000))
     solver = IpoptSolver(model, whole)

@@ -264,3 +264,17 @@ def test_bad_settings_are_named():
         MpcSettings(horizon_steps=1).validate()
     with pytest.raises(ControllerConfigError, match='delay_s'):
         delay_steps([0.03, -1, 0, 0], 0.02)
+
+
+def test_command_latency_adds_to_the_muscle_delay(able_model):
+    from fes_controller.controller import MpcController
+    ctrl = MpcController(able_model, MpcSettings(command_latency_s=0.005, compile_c=False,
+                                                 horizon_steps=5))
+    # 30 ms + 5 ms = 35 ms: one whole step and three 5 ms substeps.
+    np.testing.assert_allclose(ctrl.prediction.delay_model_s, 0.035)
+    assert np.all(ctrl.prediction.delay_whole_steps == 1)
+    assert np.all(ctrl.prediction.delay_split_substeps == 3)
+    with pytest.raises(ControllerConfigError, match='command_latency_s'):
+        MpcSettings(command_latency_s=-0.001).validate()
+    with pytest.raises(ControllerConfigError, match='command_latency_s'):
+        MpcSettings(command_latency_s=float('nan')).validate()

@@ -22,7 +22,7 @@ import time
 from pathlib import Path
 
 from fes_tools import topics
-from fes_tools.launch import LaunchError, ProcessGroup, wait_for_nodes
+from fes_tools.launch import LaunchError, ProcessGroup, wait_for_message, wait_for_nodes
 
 SUBJECTS = ('able_bodied', 'paraplegic_t10')
 # Niceness the loop's processes are started with (Linux: -20 highest .. 19 lowest). A wall-clock
@@ -35,6 +35,9 @@ LOOP_NICENESS = -10
 # timing; real-time scheduling is what control loops on Linux use. The kernel's real-time
 # throttling keeps 5 % of the CPU for other work whatever the loop does.
 LOOP_RT_PRIORITY = 10
+# How long the controller may take to become ready (the first run of a configuration compiles
+# its generated C code, about a minute on a loaded 2-core machine), s.
+CONTROLLER_READY_TIMEOUT_S = 300.0
 
 
 def repo_root() -> Path:
@@ -158,6 +161,14 @@ class ClosedLoopRun:
         wait_for_nodes(self.probe, ['plant', 'stimulator_bridge', 'controller', 'recorder'],
                        60.0, self.group)
         _reset_plant(self.probe, self.trajectory)
+        # The controller's node is in the graph before its optimizer is built; the first run
+        # of a configuration compiles its C code (about a minute). Its first diagnostics (on
+        # the held leg's states) say it is ready.
+        from fes_msgs.msg import ControllerDiagnostics
+        from fes_tools import qos
+        wait_for_message(self.probe, ControllerDiagnostics, topics.CONTROLLER_DIAGNOSTICS,
+                         qos.STATE_QOS, CONTROLLER_READY_TIMEOUT_S, self.group,
+                         'the controller never became ready: see its log')
 
     def _start_nodes(self):
         group = self.group
@@ -232,9 +243,16 @@ def run_subject(subject, run_dir, gait_bag, probe, transport='mock', serial_port
                         niceness=niceness, rt_priority=rt_priority)
     duration = run.trajectory.duration_s
 
+    shown = []
+
     def progress(elapsed):
-        print(f'\r[demo] {subject}: {min(elapsed, duration):5.1f} s / {duration:.1f} s',
-              end='', flush=True)
+        # Counted from the player's start (its lead-in included); past the gait's length it
+        # waits for the player to finish. Printed only when the text changes.
+        text = (f'{elapsed:5.1f} s / {duration:.1f} s' if elapsed <= duration
+                else f'{duration:5.1f} s / {duration:.1f} s, finishing')
+        if not shown or shown[-1] != text:
+            shown.append(text)
+            print(f'\r[demo] {subject}: {text}', end='', flush=True)
 
     try:
         run.start()

@@ -142,3 +142,49 @@ def wait_for_nodes(probe_node, names, timeout_s=20.0, group=None) -> None:
     missing = sorted(wanted - set(probe_node.get_node_names()))
     raise LaunchError(f'nodes never appeared in the ROS graph: {missing} '
                       f'(ROS_DOMAIN_ID={os.environ.get("ROS_DOMAIN_ID", "0")})')
+
+
+def wait_for_message(probe_node, msg_type, topic, qos_profile, timeout_s, group=None,
+                     what=None):
+    """Wait for the first message on ``topic`` (a node's sign that it is ready).
+
+    Parameters
+    ----------
+    probe_node : rclpy.node.Node
+        Node to subscribe and spin with.
+    msg_type, topic, qos_profile
+        The subscription.
+    timeout_s : float
+        Time-out, s.
+    group : ProcessGroup, optional
+        Its processes are checked while waiting (a crash ends the wait with its log).
+    what : str, optional
+        What is awaited, for the error message.
+
+    Returns
+    -------
+    object
+        The first message.
+
+    Raises
+    ------
+    LaunchError
+        On time-out or when a process of ``group`` died.
+    """
+    import rclpy
+
+    received = []
+    sub = probe_node.create_subscription(msg_type, topic, received.append, qos_profile)
+    try:
+        deadline = time.monotonic() + timeout_s
+        while not received and time.monotonic() < deadline:
+            if group is not None:
+                group.check_alive()
+            rclpy.spin_once(probe_node, timeout_sec=0.1)
+        if not received:
+            raise LaunchError(f'no message on {topic} within {timeout_s:.0f} s'
+                              + (f' ({what})' if what else '')
+                              + f' (ROS_DOMAIN_ID={os.environ.get("ROS_DOMAIN_ID", "0")})')
+        return received[0]
+    finally:
+        probe_node.destroy_subscription(sub)
