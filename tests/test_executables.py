@@ -66,3 +66,32 @@ def test_node_starts_and_stops_cleanly(package, executable, node_name, ros_node,
     log = proc.log_path.read_text()
     assert code == 0, log
     assert 'Traceback' not in log, log
+
+
+def test_wait_for_message_times_out_naming_the_topic(ros_node):
+    """Nobody publishes: the wait ends after its time-out with the topic and the reason."""
+    import time
+
+    from fes_msgs.msg import ControllerDiagnostics
+    from fes_tools import qos
+    from fes_tools.launch import LaunchError, wait_for_message
+    start = time.monotonic()
+    with pytest.raises(LaunchError, match='/fes/test/silent.*the controller never'):
+        wait_for_message(ros_node, ControllerDiagnostics, '/fes/test/silent', qos.STATE_QOS,
+                         0.5, what='the controller never became ready')
+    assert 0.5 <= time.monotonic() - start < 5.0
+
+
+def test_wait_for_message_returns_the_first_message(ros_node):
+    """A publisher in the same process: the first message is returned."""
+    from fes_msgs.msg import ControllerDiagnostics
+    from fes_tools import qos
+    from fes_tools.launch import wait_for_message
+    pub = ros_node.create_publisher(ControllerDiagnostics, '/fes/test/ready', qos.STATE_QOS)
+    timer = ros_node.create_timer(0.02, lambda: pub.publish(ControllerDiagnostics(status=3)))
+    try:
+        msg = wait_for_message(ros_node, ControllerDiagnostics, '/fes/test/ready',
+                               qos.STATE_QOS, 10.0)
+    finally:
+        ros_node.destroy_timer(timer)
+    assert msg.status == 3
