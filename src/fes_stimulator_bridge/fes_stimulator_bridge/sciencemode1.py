@@ -43,6 +43,11 @@ from dataclasses import dataclass
 import numbers
 from typing import Dict, List, Optional, Sequence, Tuple
 
+from fes_stimulator_bridge.codec_common import (  # noqa: F401 - re-exported for callers
+    busiest_module_channels, CHANNEL_SLOT_S, channel_mask, channels_from_mask,
+    max_pulses_per_group, NUM_DEVICE_CHANNELS, PULSE_DOUBLET, PULSE_SINGLE, PULSE_TRIPLET,
+    PULSES_PER_GROUP)
+
 #: Serial settings (table 2): 115200 baud, 8 data bits, no parity, 2 stop bits, RTS/CTS.
 BAUD_RATE = 115200
 
@@ -66,14 +71,10 @@ INIT_FRAME_BYTES = 6
 SINGLE_PULSE_FRAME_BYTES = 4
 BYTES_PER_UPDATE_CHANNEL = 3
 
-# Pulse group modes (table 6).
-PULSE_SINGLE = 0
-PULSE_DOUBLET = 1
-PULSE_TRIPLET = 2
-PULSES_PER_GROUP = {PULSE_SINGLE: 1, PULSE_DOUBLET: 2, PULSE_TRIPLET: 3}
+# Pulse group modes (table 6), the channel count and the 1.5 ms channel slot of each module
+# (section 4, equation 1) are those of ScienceMode2: see codec_common.
 
 # Ranges.
-NUM_DEVICE_CHANNELS = 8
 MAX_PULSE_WIDTH_US = 500
 #: Smallest non-zero pulse width of the protocol field (tables 6 and 10: "0, 10..500").
 MIN_FIELD_PULSE_WIDTH_US = 10
@@ -85,8 +86,6 @@ CURRENT_STEP_MA = 2
 MAX_N_FACTOR = 7
 MAX_GROUP_TIME_CODE = 31
 MAX_MAIN_TIME_CODE = 2047
-#: Every selected channel of a module gets a 1.5 ms slot (section 4, equation 1).
-CHANNEL_SLOT_S = 0.0015
 #: Main processor to module communication per list cycle (equation 2).
 LIST_COMMUNICATION_S = 0.0015
 #: Documented ranges of t1 and t2 (section 4).
@@ -98,21 +97,6 @@ MAX_GROUP_TIME_S = 0.016
 
 class FrameError(ValueError):
     """A byte sequence is not a valid ScienceMode1 frame (the reason says what is wrong)."""
-
-
-def channel_mask(channels: Sequence[int]) -> int:
-    """Bit mask of 1-based channel numbers (bit 0 is channel 1)."""
-    mask = 0
-    for ch in channels:
-        if not 1 <= ch <= NUM_DEVICE_CHANNELS:
-            raise ValueError(f'channel {ch} outside 1-{NUM_DEVICE_CHANNELS}')
-        mask |= 1 << (ch - 1)
-    return mask
-
-
-def channels_from_mask(mask: int) -> Tuple[int, ...]:
-    """1-based channel numbers of a mask, increasing."""
-    return tuple(ch for ch in range(1, NUM_DEVICE_CHANNELS + 1) if mask & (1 << (ch - 1)))
 
 
 def main_time_code(period_s: float) -> int:
@@ -571,14 +555,13 @@ def timing_problem(period_s: float, group_time_s_: float, pulse_modes: Sequence[
                 f'3-16 ms')
     if not MIN_MAIN_PERIOD_S - eps <= period_s <= MAX_MAIN_PERIOD_S + eps:
         return f'main period {period_s * 1e3:.1f} ms outside the RehaStim range 3-1023.5 ms'
-    module_a = sum(1 for ch in channels if ch <= 4)
-    module_b = len(channels) - module_a
-    need_t2 = max(module_a, module_b) * CHANNEL_SLOT_S
+    busiest = busiest_module_channels(channels)
+    need_t2 = busiest * CHANNEL_SLOT_S
     if group_time_s_ + eps < need_t2:
         return (f'inter-pulse time {group_time_s_ * 1e3:.1f} ms is below 1.5 ms x '
-                f'{max(module_a, module_b)} channels of one module = {need_t2 * 1e3:.1f} ms; '
+                f'{busiest} channels of one module = {need_t2 * 1e3:.1f} ms; '
                 f'raise it or spread the channels over both modules')
-    groups = max((PULSES_PER_GROUP[m] for m in pulse_modes), default=1)
+    groups = max_pulses_per_group(pulse_modes)
     need_t1 = groups * group_time_s_ + LIST_COMMUNICATION_S
     if period_s + eps < need_t1:
         return (f'main period {period_s * 1e3:.1f} ms is shorter than {groups} pulse(s) per '

@@ -25,6 +25,11 @@ Worked by hand: a Watchdog with packet number 0 has the stuffed payload ``00 04`
 from dataclasses import dataclass, field
 from typing import Dict, List, Optional, Sequence, Tuple
 
+from fes_stimulator_bridge import codec_common
+from fes_stimulator_bridge.codec_common import (  # noqa: F401 - re-exported for callers
+    busiest_module_channels, CHANNEL_SLOT_S, channel_mask, max_pulses_per_group,
+    NUM_DEVICE_CHANNELS, PULSE_DOUBLET, PULSE_SINGLE, PULSE_TRIPLET, PULSES_PER_GROUP)
+
 START_BYTE = 0xF0
 STOP_BYTE = 0x0F
 STUFFING_BYTE = 0x81
@@ -128,11 +133,8 @@ MODE_START = 0
 MODE_INITIALIZED = 1
 MODE_STARTED = 2
 
-# Pulse group modes (StartChannelListMode).
-PULSE_SINGLE = 0
-PULSE_DOUBLET = 1
-PULSE_TRIPLET = 2
-PULSES_PER_GROUP = {PULSE_SINGLE: 1, PULSE_DOUBLET: 2, PULSE_TRIPLET: 3}
+# Pulse group modes (StartChannelListMode), the channel count and the 1.5 ms channel slot of
+# each module (section 1.3) are those of ScienceMode1: see codec_common.
 
 # Ranges of the stimulation parameters (section 4.3).
 MAX_PULSE_WIDTH_US = 500
@@ -140,9 +142,6 @@ MAX_PULSE_WIDTH_US = 500
 MIN_DEVICE_PULSE_WIDTH_US = 20
 MAX_CURRENT_MA = 130
 MAX_MAIN_TIME_CODE = 2048
-NUM_DEVICE_CHANNELS = 8
-#: Every channel of a module gets a 1.5 ms slot (section 1.3).
-CHANNEL_SLOT_S = 0.0015
 #: Minimum inter-pulse and main stimulation interval of the current firmware (section 4.3).
 MIN_FIRMWARE_INTERVAL_S = 0.008
 
@@ -438,19 +437,9 @@ def stop_channel_list_mode(packet_number: int) -> bytes:
     return encode(packet_number, STOP_CHANNEL_LIST_MODE)
 
 
-def channel_mask(channels: Sequence[int]) -> int:
-    """Bit mask of 1-based channel numbers (bit 0 is channel 1)."""
-    mask = 0
-    for ch in channels:
-        if not 1 <= ch <= NUM_DEVICE_CHANNELS:
-            raise ValueError(f'channel {ch} outside 1-{NUM_DEVICE_CHANNELS}')
-        mask |= 1 << (ch - 1)
-    return mask
-
-
 def channels_from_mask(mask: int) -> List[int]:
-    """1-based channel numbers of a mask, increasing."""
-    return [ch for ch in range(1, NUM_DEVICE_CHANNELS + 1) if mask & (1 << (ch - 1))]
+    """1-based channel numbers of a mask, increasing (a list, unlike ScienceMode1's tuple)."""
+    return list(codec_common.channels_from_mask(mask))
 
 
 def main_time_code(period_s: float) -> int:
@@ -622,13 +611,11 @@ def timing_problem(period_s: float, inter_pulse_s: float, pulse_modes: Sequence[
     str or None
         The problem and the way out, or None when feasible.
     """
-    module_a = sum(1 for ch in channels if ch <= 4)
-    module_b = len(channels) - module_a
-    need_t2 = max(module_a, module_b) * CHANNEL_SLOT_S
+    need_t2 = busiest_module_channels(channels) * CHANNEL_SLOT_S
     if inter_pulse_s + 1e-9 < max(need_t2, MIN_FIRMWARE_INTERVAL_S):
         return (f'inter-pulse interval {inter_pulse_s * 1e3:.1f} ms is below '
                 f'{max(need_t2, MIN_FIRMWARE_INTERVAL_S) * 1e3:.1f} ms; raise it')
-    groups = max(PULSES_PER_GROUP[m] for m in pulse_modes) if pulse_modes else 1
+    groups = max_pulses_per_group(pulse_modes)
     if period_s + 1e-9 < max(groups * inter_pulse_s, MIN_FIRMWARE_INTERVAL_S):
         return (f'stimulation period {period_s * 1e3:.1f} ms is shorter than {groups} pulse(s) '
                 f'per group x {inter_pulse_s * 1e3:.1f} ms; lower the frequency or the pulse '
