@@ -10,21 +10,19 @@ The link- and transport-level tests reproduce both deterministically (they fail 
 transport). The node-level tests run the bridge under a moderate load and check the behaviour
 end to end; heavier artificial GIL load makes the previous transport fail them too, but also
 starves every thread of the process for over 1.2 s at times (then the device watchdog rightly
-resets), so they are kept at a load where only a defect fails them.
+resets), so they are kept at a load where only a defect fails them. (That closing while
+stimulating sends a stop is proved for both protocols in test_bridge_transport.py.)
 """
 
 import os
-import random
 import signal
 import subprocess
 import sys
 import threading
 import time
 
-from fes_msgs.msg import MuscleExcitation, StimulationCommand, StimulatorStatus
-from fes_tools import qos, topics
+from fes_msgs.msg import StimulatorStatus
 import pytest
-import rclpy
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 
@@ -41,29 +39,12 @@ FRAME = sm2.watchdog(7)
 DESCHEDULED_S = 0.15
 
 
-@pytest.fixture(scope='module', autouse=True)
-def ros_context():
-    os.environ['ROS_DOMAIN_ID'] = str(random.randint(1, 100))
-    rclpy.init()
-    yield
-    rclpy.try_shutdown()
-
-
-def _wait(predicate, timeout_s=3.0):
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        if predicate():
-            return True
-        time.sleep(0.005)
-    return predicate()
-
-
 def _received(emu):
     return b''.join(data for _, data in list(emu.rx_log))
 
 
 # -- link level ---------------------------------------------------------------------------------
-def test_write_completed_before_a_descheduling_is_not_a_timeout(monkeypatch):
+def test_write_completed_before_a_descheduling_is_not_a_timeout(monkeypatch, wait_until):
     """os.write took every byte, then the thread lost the CPU for 150 ms: not a failure."""
     emu = Emulator()
     link = tp.SerialLink(emu.start())
@@ -81,7 +62,7 @@ def test_write_completed_before_a_descheduling_is_not_a_timeout(monkeypatch):
     try:
         for _ in range(3):
             link.write(FRAME)
-        assert _wait(lambda: _received(emu) == FRAME * 3), _received(emu)
+        assert wait_until(lambda: _received(emu) == FRAME * 3, 3.0), _received(emu)
     finally:
         monkeypatch.undo()
         link.close()
@@ -160,7 +141,7 @@ def test_ack_parsed_late_by_a_descheduled_reader_is_not_a_missing_ack():
         transport.close()
 
 
-def test_missing_ack_is_still_a_fault_with_a_late_reader():
+def test_missing_ack_is_still_a_fault_with_a_late_reader(wait_until):
     transport, link = _late_reader_transport()
     try:
         transport.update(PULSES)
@@ -174,21 +155,10 @@ def test_missing_ack_is_still_a_fault_with_a_late_reader():
         # device watchdog.
         assert elapsed < transport.ack_timeout_s + tp.READER_GRACE_S
         # The fault sent a stop without waiting for its ack: the device no longer stimulates.
-        assert _wait(lambda: not link.device.stimulating)
+        assert wait_until(lambda: not link.device.stimulating, 3.0)
         assert link.device.received[-1][1].command == sm2.STOP_CHANNEL_LIST_MODE
     finally:
         transport.close()
-
-
-def test_closing_while_stimulating_sends_stop():
-    link = tp.DeviceLink()
-    transport = tp.ScienceMode2Transport(link, 'mock')
-    transport.open(CFG)
-    transport.update(PULSES)
-    assert link.device.stimulating
-    transport.close()
-    assert not link.device.stimulating
-    assert link.device.received[-1][1].command == sm2.STOP_CHANNEL_LIST_MODE
 
 
 # -- node level: the bridge under GIL and CPU load, emulator in its own process ---------------
@@ -232,14 +202,14 @@ class Load:
             thread.join()
 
 
-def _start_emulator(tmp_path):
+def _start_emulator(tmp_path, wait_until):
     link = tmp_path / 'rehastim2'
     log = open(tmp_path / 'emulator.log', 'w')
     proc = subprocess.Popen([sys.executable, '-m', 'fes_stimulator_bridge.emulator', '--link',
                              str(link)], stdout=subprocess.PIPE, stderr=log)
     port = proc.stdout.readline().decode().strip()
     assert port, 'the emulator printed no pty path'
-    assert _wait(link.exists, 5.0)
+    assert wait_until(link.exists, 5.0)
     return proc, link
 
 
@@ -262,25 +232,6 @@ def _assert_stopped_by_the_bridge(log):
     assert not any('watchdog expired' in line for line in lines[:changes[-1]]), log
 
 
-class Peer:
-    """Publishes excitations and records what the bridge delivers."""
-
-    def __init__(self):
-        self.node = rclpy.create_node(f'load_peer_{random.randint(0, 10**6)}')
-        self.pub = self.node.create_publisher(MuscleExcitation, topics.EXCITATION,
-                                              qos.COMMAND_QOS)
-        self.delivered, self.status = [], []
-        self.node.create_subscription(StimulationCommand, topics.STIMULATION_DELIVERED,
-                                      self.delivered.append, qos.COMMAND_QOS)
-        self.node.create_subscription(StimulatorStatus, topics.STIMULATOR_STATUS,
-                                      self.status.append, qos.STATUS_QOS)
-
-    def send(self, u):
-        msg = MuscleExcitation()
-        msg.excitation = [float(u)] * 4
-        self.pub.publish(msg)
-
-
 def _play(executor, peer, duration_s, u=0.5, period_s=0.02):
     """Publish at 50 Hz for ``duration_s``, spinning in between; return the number sent."""
     start, sent = time.monotonic(), 0
@@ -288,18 +239,18 @@ def _play(executor, peer, duration_s, u=0.5, period_s=0.02):
         target = start + sent * period_s
         while time.monotonic() < target:
             executor.spin_once(timeout_sec=max(0.0, target - time.monotonic()))
-        peer.send(u)
+        peer.send([u] * 4)
         sent += 1
     return sent
 
 
-def test_node_delivers_continuously_under_load_and_cleanup_stops_the_device(tmp_path):
+def test_node_delivers_continuously_under_load_and_cleanup_stops_the_device(tmp_path, peer,
+                                                                            wait_until):
     """In-process bridge node, busy threads contending for its GIL, >= 4 s at 50 Hz."""
-    emu, link = _start_emulator(tmp_path)
+    emu, link = _start_emulator(tmp_path, wait_until)
     node = StimulatorBridgeNode(parameter_overrides=[
         Parameter('transport', value='serial'), Parameter('serial_port', value=str(link)),
         Parameter('deadman_timeout_s', value=0.5)])
-    peer = Peer()
     executor = SingleThreadedExecutor()
     executor.add_node(node)
     executor.add_node(peer.node)
@@ -334,29 +285,27 @@ def test_node_delivers_continuously_under_load_and_cleanup_stops_the_device(tmp_
         node.shutdown_output()  # what main() runs on SIGINT / SIGTERM
     finally:
         executor.shutdown()
-        peer.node.destroy_node()
         node.destroy_node()
         log = _stop_emulator(emu, tmp_path)
     _assert_stopped_by_the_bridge(log)
 
 
 @pytest.mark.parametrize('sig', [signal.SIGINT])
-def test_bridge_process_under_load_stops_the_device_on_signal(tmp_path, sig):
+def test_bridge_process_under_load_stops_the_device_on_signal(tmp_path, sig, peer, wait_until):
     """Bridge executable under CPU load, 3 s at 50 Hz, then SIGINT: its stop reaches the device."""
-    emu, link = _start_emulator(tmp_path)
+    emu, link = _start_emulator(tmp_path, wait_until)
     bridge = subprocess.Popen(
         [sys.executable, '-m', 'fes_stimulator_bridge.bridge_node', '--ros-args',
          '-p', 'transport:=serial', '-p', f'serial_port:={link}',
          '-p', 'deadman_timeout_s:=0.5'],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
-    peer = Peer()
     executor = SingleThreadedExecutor()
     executor.add_node(peer.node)
     try:
         def active():
             executor.spin_once(timeout_sec=0.05)
             return bool(peer.status) and peer.status[-1].state == StimulatorStatus.STATE_ACTIVE
-        assert _wait(active, 20.0), bridge.stdout.read1().decode()
+        assert wait_until(active, 20.0), bridge.stdout.read1().decode()
         with Load(threads=0, processes=2):
             sent = _play(executor, peer, 3.0)
             bridge.send_signal(sig)
@@ -371,6 +320,5 @@ def test_bridge_process_under_load_stops_the_device_on_signal(tmp_path, sig):
         if bridge.poll() is None:
             bridge.kill()
         executor.shutdown()
-        peer.node.destroy_node()
         log = _stop_emulator(emu, tmp_path)
     _assert_stopped_by_the_bridge(log)

@@ -1,5 +1,9 @@
 """ScienceMode1 transport: handshake, acks, every fault ends in a stop (no device watchdog), host
 dead-man, close sends stop; over the in-process RehaStim model and over the pty emulator.
+
+A lost device, the stop on close, the serial faults through the pty emulator with a reset, and
+clean open failures are proved for both protocols in test_bridge_transport.py (fixtures in
+conftest.py).
 """
 
 import os
@@ -22,15 +26,6 @@ CAL = RecruitmentCalibration('pulse_width', 60.0, 350.0, 60.0, 15.0, 80.0, 300.0
 CFG_40HZ = sm2.ChannelListConfig((1, 2, 3, 4), sm2.main_time_code(0.025),
                                  sm2.inter_pulse_code(0.008))
 PULSES = [(0, 200, 40)] * 4
-
-
-def _wait(predicate, timeout_s=2.0):
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        if predicate():
-            return True
-        time.sleep(0.005)
-    return predicate()
 
 
 def _idents(device):
@@ -90,7 +85,7 @@ def test_odd_currents_are_floored_to_the_2_ma_step(mock):
 @pytest.mark.parametrize('fault,code', [('no_ack', safety.FAULT_NO_ACK),
                                         ('negative_ack', safety.FAULT_NEGATIVE_ACK),
                                         ('garbage', safety.FAULT_GARBAGE_RESPONSE)])
-def test_every_ack_fault_sends_stop_at_once(mock, fault, code):
+def test_every_ack_fault_sends_stop_at_once(mock, fault, code, wait_until):
     dev = mock.link.device
     mock.update(PULSES)
     assert dev.stimulating
@@ -99,29 +94,22 @@ def test_every_ack_fault_sends_stop_at_once(mock, fault, code):
         mock.update([(0, 250, 40)] * 4)
     assert info.value.code == code and mock.fault().code == code
     assert mock.sent[-1] == sm1.STOP_FRAME and mock.emergency_stops_sent == 1
-    assert _wait(lambda: not dev.stimulating)        # the device stopped without a watchdog
+    assert wait_until(lambda: not dev.stimulating)        # the device stopped without a watchdog
     with pytest.raises(tp.TransportFault):           # latched: no reconnect without reset
         mock.update(PULSES)
 
 
-def test_unasked_byte_from_the_device_is_a_fault_and_stops(mock):
+def test_unasked_byte_from_the_device_is_a_fault_and_stops(mock, wait_until):
     dev = mock.link.device
     mock.update(PULSES)
     dev._send(b'\x41')                                # an ack nobody asked for
-    assert _wait(lambda: mock.fault() is not None)
+    assert wait_until(lambda: mock.fault() is not None)
     assert mock.fault().code == safety.FAULT_GARBAGE_RESPONSE and 'no command' in \
         mock.fault().reason
-    assert _wait(lambda: not dev.stimulating)
+    assert wait_until(lambda: not dev.stimulating)
 
 
-def test_unplugged_device_is_device_lost(mock):
-    mock.update(PULSES)
-    mock.link.unplug()
-    assert _wait(lambda: mock.fault() is not None)
-    assert mock.fault().code == safety.FAULT_DEVICE_LOST
-
-
-def test_host_deadman_stops_when_updates_cease():
+def test_host_deadman_stops_when_updates_cease(wait_until):
     t = tp1.make_mock_sciencemode1_transport(host_deadman_s=0.15)
     t.open(CFG)
     try:
@@ -131,20 +119,13 @@ def test_host_deadman_stops_when_updates_cease():
         assert t.fault() is None
         t.update(PULSES)
         start = time.monotonic()
-        assert _wait(lambda: t.fault() is not None)
+        assert wait_until(lambda: t.fault() is not None)
         elapsed = time.monotonic() - start
         assert t.fault().code == safety.FAULT_DEADMAN_TIMEOUT and 'no watchdog' in \
             t.fault().reason
-        assert 0.15 <= elapsed and _wait(lambda: not dev.stimulating)
+        assert 0.15 <= elapsed and wait_until(lambda: not dev.stimulating)
     finally:
         t.close()
-
-
-def test_close_sends_stop(mock):
-    dev = mock.link.device
-    mock.update(PULSES)
-    mock.close()
-    assert _idents(dev)[-1] == sm1.IDENT_STOP and not dev.running
 
 
 def test_bad_updates_raise_before_anything_is_sent():
@@ -181,72 +162,7 @@ def test_open_refuses_what_the_rehastim_cannot_do():
         t.open(cfg)
 
 
-def test_open_fails_cleanly_without_a_device(tmp_path):
-    t = tp1.make_sciencemode1_transport(str(tmp_path / 'none'))
-    with pytest.raises(tp.TransportError, match='cannot open serial port'):
-        t.open(CFG)
-    with pytest.raises(tp.TransportError, match='serial_port'):
-        tp1.make_sciencemode1_transport('')
-    emu = Sm1Emulator()
-    port = emu.start()
-    emu.inject('silent')
-    try:
-        with pytest.raises(tp.TransportError, match='no answer to the initial stop'):
-            tp1.make_sciencemode1_transport(port).open(CFG)
-    finally:
-        emu.stop()
-
-
-def _serial_core(link):
-    limits = safety.SafetyLimits([400.0] * 4, [70.0] * 4, [1e6] * 4, [1e6] * 4, 0.5)
-    cfg = core.BridgeConfig(limits, (CAL,) * 4, frequency_hz=33.0)
-    bc = core.BridgeCore(cfg, lambda: tp1.make_sciencemode1_transport(link))
-    bc.configure()
-    bc.activate()
-    return bc
-
-
-@pytest.mark.parametrize('fault,code', [('no_ack', safety.FAULT_NO_ACK),
-                                        ('negative_ack', safety.FAULT_NEGATIVE_ACK),
-                                        ('garbage', safety.FAULT_GARBAGE_RESPONSE),
-                                        ('vanish', safety.FAULT_DEVICE_LOST)])
-def test_serial_faults_through_the_pty_emulator_then_reset(tmp_path, fault, code):
-    link = str(tmp_path / 'rehastim')
-    emu = Sm1Emulator(link)
-    emu.start()
-    bc = _serial_core(link)
-    try:
-        delivered, reason = bc.handle_excitation([0.5] * 4)
-        assert reason is None and emu.device.stimulating
-        assert emu.device.pulses[0] == (0, 205, 60)      # recruitment inverse of u = 0.5
-        if fault == 'vanish':
-            emu.vanish()
-            assert _wait(lambda: bc.tick() is not None)
-        else:
-            emu.inject(fault)
-            delivered, reason = bc.handle_excitation([0.6] * 4)
-            assert delivered is not None and delivered.pulse_width_us == [0] * 4
-            assert _wait(lambda: not emu.device.stimulating)    # stop reached the device
-        st_ = bc.status()
-        assert st_.state == core.STATE_FAULT and st_.fault == code, st_.fault_reason
-        assert bc.handle_excitation([0.5] * 4)[0] is None          # latched
-        if fault == 'vanish':
-            emu = Sm1Emulator(link)
-            emu.start()
-        else:
-            emu.clear_faults()
-        ok, message = bc.reset()
-        assert ok, message
-        delivered, reason = bc.handle_excitation([0.5] * 4)
-        assert reason is None and _wait(lambda: emu.device.stimulating)
-    finally:
-        bc.cleanup()
-        assert _wait(lambda: not emu.device.running)      # cleanup sent stop
-        emu.stop()
-    assert not os.path.exists(link)
-
-
-def test_bridge_deadman_zeroes_then_stop_on_deactivate_over_the_pty(tmp_path):
+def test_bridge_deadman_zeroes_then_stop_on_deactivate_over_the_pty(tmp_path, wait_until):
     emu = Sm1Emulator()
     port = emu.start()
     limits = safety.SafetyLimits([400.0] * 4, [70.0] * 4, [1e6] * 4, [1e6] * 4, 0.04)
@@ -259,10 +175,10 @@ def test_bridge_deadman_zeroes_then_stop_on_deactivate_over_the_pty(tmp_path):
         bc.handle_excitation([0.5] * 4, now_s=now)
         assert emu.device.stimulating
         assert bc.tick(now + 0.05) is not None            # core dead-man: zero update
-        assert _wait(lambda: emu.device.running and not emu.device.stimulating)
+        assert wait_until(lambda: emu.device.running and not emu.device.stimulating)
         assert bc.status().fault == safety.FAULT_DEADMAN_TIMEOUT
         bc.deactivate()
-        assert _wait(lambda: not emu.device.running)
+        assert wait_until(lambda: not emu.device.running)
         idents = [c.ident for _, c in emu.device.received]
         assert idents[-2:] == [sm1.IDENT_UPDATE, sm1.IDENT_STOP]
     finally:

@@ -1,4 +1,7 @@
-"""Transports: mock device and ScienceMode2 over the emulator's pty, with injected faults."""
+"""Transports: mock device and ScienceMode2 over the emulator's pty, with injected faults.
+
+The tests taking ``serial_protocol`` (conftest.py) run for ScienceMode2 and ScienceMode1.
+"""
 
 import os
 import time
@@ -10,20 +13,10 @@ from fes_stimulator_bridge import core, safety
 from fes_stimulator_bridge import sciencemode2 as sm2
 from fes_stimulator_bridge import transport as tp
 from fes_stimulator_bridge.device import RehaStim2Device
-from fes_stimulator_bridge.emulator import Emulator
 
 CFG = sm2.ChannelListConfig((1, 2, 3, 4), sm2.main_time_code(0.03), sm2.inter_pulse_code(0.008))
 CAL = RecruitmentCalibration('pulse_width', 60.0, 350.0, 60.0, 15.0, 80.0, 300.0, 33.0)
 PULSES = [(0, 200, 40)] * 4
-
-
-def _wait(predicate, timeout_s=2.0):
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        if predicate():
-            return True
-        time.sleep(0.005)
-    return predicate()
 
 
 def test_device_watchdog_stops_stimulation_after_1200_ms():
@@ -75,34 +68,46 @@ def test_mock_ack_faults(fault, code):
 
 @pytest.mark.parametrize('fault,code', [('electrode_error', safety.FAULT_ELECTRODE_ERROR),
                                         ('emergency_stop', safety.FAULT_DEVICE_EMERGENCY_STOP)])
-def test_mock_stimulation_errors(fault, code):
+def test_mock_stimulation_errors(fault, code, wait_until):
     t = tp.make_mock_transport()
     t.open(CFG)
     try:
         t.update(PULSES)
         with t.link._lock:
             t.link.device.inject(fault)
-        assert _wait(lambda: t.fault() is not None)
+        assert wait_until(lambda: t.fault() is not None)
         assert t.fault().code == code and not t.link.device.stimulating
     finally:
         t.close()
 
 
-def test_mock_unplugged_is_device_lost():
-    t = tp.make_mock_transport()
+def test_mock_unplugged_is_device_lost(serial_protocol, wait_until):
+    t = serial_protocol.make_mock()
     t.open(CFG)
     try:
+        t.update(PULSES)
         t.link.unplug()
-        assert _wait(lambda: t.fault() is not None)
+        assert wait_until(lambda: t.fault() is not None)
         assert t.fault().code == safety.FAULT_DEVICE_LOST
     finally:
         t.close()
 
 
-def _serial_core(link):
+def test_closing_while_stimulating_sends_stop(serial_protocol):
+    t = serial_protocol.make_mock()
+    t.open(CFG)
+    t.update(PULSES)
+    device = t.link.device
+    assert device.stimulating
+    t.close()
+    assert serial_protocol.stopped(device)
+    assert serial_protocol.commands(device)[-1] == serial_protocol.stop
+
+
+def _serial_core(protocol, link):
     limits = safety.SafetyLimits([400.0] * 4, [70.0] * 4, [1e6] * 4, [1e6] * 4, 0.5)
     cfg = core.BridgeConfig(limits, (CAL,) * 4, frequency_hz=33.0)
-    bc = core.BridgeCore(cfg, lambda: tp.make_serial_transport(link, init_timeout_s=3.0))
+    bc = core.BridgeCore(cfg, lambda: protocol.make_serial(link, init_timeout_s=3.0))
     bc.configure()
     bc.activate()
     return bc
@@ -112,51 +117,57 @@ def _serial_core(link):
                                         ('negative_ack', safety.FAULT_NEGATIVE_ACK),
                                         ('garbage', safety.FAULT_GARBAGE_RESPONSE),
                                         ('vanish', safety.FAULT_DEVICE_LOST)])
-def test_serial_faults_through_the_emulator_then_reset(tmp_path, fault, code):
-    link = str(tmp_path / 'rehastim2')
-    emu = Emulator(link)
+def test_serial_faults_through_the_emulator_then_reset(tmp_path, serial_protocol, wait_until,
+                                                       fault, code):
+    link = str(tmp_path / 'stimulator')
+    emu = serial_protocol.emulator(link)
     emu.start()
-    bc = _serial_core(link)
+    bc = _serial_core(serial_protocol, link)
     try:
         delivered, reason = bc.handle_excitation([0.5] * 4)
         assert reason is None and emu.device.stimulating
-        assert emu.device.pulses[0] == (0, 205, 60)
+        assert emu.device.pulses[0] == (0, 205, 60)      # recruitment inverse of u = 0.5
         if fault == 'vanish':
             emu.vanish()
-            assert _wait(lambda: bc.tick() is not None)
+            assert wait_until(lambda: bc.tick() is not None)
         else:
             emu.inject(fault)
             delivered, reason = bc.handle_excitation([0.6] * 4)
             assert delivered is not None and delivered.pulse_width_us == [0] * 4
+            # The stop reached the device (within 1 s: before a RehaStim2 watchdog would act).
+            assert wait_until(lambda: serial_protocol.stopped(emu.device), 1.0)
         st_ = bc.status()
         assert st_.state == core.STATE_FAULT and st_.fault == code, st_.fault_reason
         assert st_.pulse_width_us == [0.0] * 4
         assert bc.handle_excitation([0.5] * 4)[0] is None          # latched
         if fault == 'vanish':
-            emu = Emulator(link)      # plug a device in again at the same path
+            emu = serial_protocol.emulator(link)      # plug a device in again at the same path
             emu.start()
         else:
             emu.clear_faults()
         ok, message = bc.reset()
         assert ok, message
         delivered, reason = bc.handle_excitation([0.5] * 4)
-        assert reason is None and _wait(lambda: emu.device.stimulating)
+        assert reason is None and wait_until(lambda: emu.device.stimulating)
     finally:
         bc.cleanup()
+        assert wait_until(lambda: serial_protocol.stopped(emu.device), 1.0)  # cleanup: stop
         emu.stop()
     assert not os.path.exists(link)
 
 
-def test_serial_open_fails_cleanly_on_a_missing_port(tmp_path):
-    t = tp.make_serial_transport(str(tmp_path / 'none'), init_timeout_s=0.2)
+def test_serial_open_fails_cleanly_without_a_device(tmp_path, serial_protocol):
+    t = serial_protocol.make_serial(str(tmp_path / 'none'), init_timeout_s=0.2)
     with pytest.raises(tp.TransportError, match='cannot open serial port'):
         t.open(CFG)
-    emu = Emulator()
+    with pytest.raises(tp.TransportError, match='serial_port'):
+        serial_protocol.make_serial('')
+    emu = serial_protocol.emulator()
     port = emu.start()
     emu.inject('silent')
-    t = tp.make_serial_transport(port, init_timeout_s=0.3)
+    t = serial_protocol.make_serial(port, init_timeout_s=0.3)
     try:
-        with pytest.raises(tp.TransportError, match='no Init'):
+        with pytest.raises(tp.TransportError, match=serial_protocol.silent_open_error):
             t.open(CFG)
     finally:
         emu.stop()

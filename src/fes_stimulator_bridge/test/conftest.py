@@ -1,0 +1,187 @@
+"""Fixtures shared by the bridge's tests: ROS context, peer node, bridge factory, protocols.
+
+- ``ros_context`` (module scope, not autouse): rclpy initialised on a random ROS domain; node
+  test modules ask for it with ``pytestmark = pytest.mark.usefixtures('ros_context')``.
+- ``spin_until(executor, predicate, timeout_s=5.0)`` and ``wait_until(predicate, timeout_s=2.0)``
+  (the latter without ROS).
+- ``peer``: a node publishing excitations and recording the bridge's delivered commands and
+  status; ``make_bridge(**params)``: a bridge node with ``autostart`` off. Both are destroyed
+  after the test.
+- ``serial_protocol``: every test asking for it runs once per serial protocol (ScienceMode2 on
+  the RehaStim2 emulator, ScienceMode1 on the RehaStim emulator), with what differs between
+  them in a :class:`SerialProtocol`.
+"""
+
+from dataclasses import dataclass
+import os
+import random
+import time
+from typing import Callable, List
+
+import pytest
+
+from fes_stimulator_bridge import sciencemode1 as sm1
+from fes_stimulator_bridge import sciencemode2 as sm2
+from fes_stimulator_bridge import transport as tp
+from fes_stimulator_bridge import transport_sm1 as tp1
+from fes_stimulator_bridge.emulator import Emulator
+from fes_stimulator_bridge.emulator_sm1 import Sm1Emulator
+
+
+def _wait_until(predicate, timeout_s=2.0):
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        if predicate():
+            return True
+        time.sleep(0.005)
+    return predicate()
+
+
+def _spin_until(executor, predicate, timeout_s=5.0):
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end and not predicate():
+        executor.spin_once(timeout_sec=0.01)
+    return predicate()
+
+
+@pytest.fixture
+def wait_until():
+    """Return ``wait_until(predicate, timeout_s=2.0)``: poll every 5 ms, return the predicate."""
+    return _wait_until
+
+
+@pytest.fixture
+def spin_until():
+    """Return ``spin_until(executor, predicate, timeout_s=5.0)``: spin until it holds."""
+    return _spin_until
+
+
+@pytest.fixture(scope='module')
+def ros_context():
+    """Initialise rclpy on a random ROS domain for one test module."""
+    import rclpy
+
+    os.environ['ROS_DOMAIN_ID'] = str(random.randint(1, 100))
+    rclpy.init()
+    yield
+    rclpy.try_shutdown()
+
+
+class Peer:
+    """Helper node publishing excitations and recording the bridge's outputs."""
+
+    def __init__(self):
+        import rclpy
+        from fes_msgs.msg import MuscleExcitation, StimulationCommand, StimulatorStatus
+        from fes_tools import qos, topics
+
+        self._message = MuscleExcitation
+        self.node = rclpy.create_node(f'bridge_peer_{random.randint(0, 10**6)}')
+        self.pub = self.node.create_publisher(MuscleExcitation, topics.EXCITATION,
+                                              qos.COMMAND_QOS)
+        self.delivered, self.status = [], []
+        self.node.create_subscription(StimulationCommand, topics.STIMULATION_DELIVERED,
+                                      self.delivered.append, qos.COMMAND_QOS)
+        self.node.create_subscription(StimulatorStatus, topics.STIMULATOR_STATUS,
+                                      self.status.append, qos.STATUS_QOS)
+
+    def send(self, u):
+        """Publish the excitation vector ``u``."""
+        msg = self._message()
+        msg.excitation = [float(v) for v in u]
+        self.pub.publish(msg)
+
+
+@pytest.fixture
+def peer(ros_context):
+    """Yield a :class:`Peer`; its node is destroyed after the test."""
+    helper = Peer()
+    yield helper
+    helper.node.destroy_node()
+
+
+@pytest.fixture
+def make_bridge(ros_context):
+    """Return ``make_bridge(**params)``: bridge nodes (autostart off) destroyed after the test."""
+    from rclpy.parameter import Parameter
+
+    from fes_stimulator_bridge.bridge_node import StimulatorBridgeNode
+
+    nodes = []
+
+    def make(**params):
+        overrides = [Parameter('autostart', value=False)] + [
+            Parameter(k, value=v) for k, v in params.items()]
+        nodes.append(StimulatorBridgeNode(parameter_overrides=overrides))
+        return nodes[-1]
+
+    yield make
+    for node in nodes:
+        node.destroy_node()
+
+
+@dataclass(frozen=True)
+class SerialProtocol:
+    """What differs between the serial protocols in tests that prove the same behaviour.
+
+    Attributes
+    ----------
+    transport : str
+        Value of the bridge's ``transport`` parameter for the serial link.
+    mock_transport : str
+        Value of the ``transport`` parameter for the in-process device model.
+    emulator : type
+        The pty emulator class (``start``, ``inject``, ``vanish``, ``stop``, ``device``).
+    make_serial : callable(port, **kwargs)
+        Builds the serial transport.
+    make_mock : callable(**kwargs)
+        Builds the transport over the in-process device model.
+    update, stop : int
+        The command (ScienceMode2) or Ident (ScienceMode1) of an update and of a stop.
+    commands : callable(device) -> list of int
+        Commands (or Idents) the device received, in order.
+    stopped : callable(device) -> bool
+        The device does not stimulate (ScienceMode1: its channel list is stopped).
+    stopped_by_host : callable(device) -> bool
+        The device's channel list is stopped, and not by a watchdog of its own.
+    silent_open_error : str
+        Regular expression of the open error when the device answers nothing.
+    """
+
+    transport: str
+    mock_transport: str
+    emulator: type
+    make_serial: Callable
+    make_mock: Callable
+    update: int
+    stop: int
+    commands: Callable[[object], List[int]]
+    stopped: Callable[[object], bool]
+    stopped_by_host: Callable[[object], bool]
+    silent_open_error: str
+
+
+SCIENCEMODE2 = SerialProtocol(
+    transport='serial', mock_transport='mock', emulator=Emulator,
+    make_serial=tp.make_serial_transport, make_mock=tp.make_mock_transport,
+    update=sm2.START_CHANNEL_LIST_MODE, stop=sm2.STOP_CHANNEL_LIST_MODE,
+    commands=lambda device: [p.command for _, p in device.received],
+    stopped=lambda device: not device.stimulating,
+    stopped_by_host=lambda device: (not device.stimulating
+                                    and device.watchdog_expirations == 0),
+    silent_open_error='no Init')
+
+SCIENCEMODE1 = SerialProtocol(
+    transport='serial_sciencemode1', mock_transport='mock_sciencemode1', emulator=Sm1Emulator,
+    make_serial=tp1.make_sciencemode1_transport, make_mock=tp1.make_mock_sciencemode1_transport,
+    update=sm1.IDENT_UPDATE, stop=sm1.IDENT_STOP,
+    commands=lambda device: [c.ident for _, c in device.received],
+    stopped=lambda device: not device.running,
+    stopped_by_host=lambda device: not device.running,       # it has no watchdog
+    silent_open_error='no answer to the initial stop')
+
+
+@pytest.fixture(params=[SCIENCEMODE2, SCIENCEMODE1], ids=['sciencemode2', 'sciencemode1'])
+def serial_protocol(request):
+    """Run the test once per serial protocol (see :class:`SerialProtocol`)."""
+    return request.param
