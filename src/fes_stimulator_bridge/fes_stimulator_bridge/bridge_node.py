@@ -15,6 +15,7 @@ A thin shell around :class:`fes_stimulator_bridge.core.BridgeCore`:
 """
 
 import collections
+import dataclasses
 import sys
 
 from fes_msgs.msg import MuscleExcitation, StimulationCommand, StimulatorFrame, StimulatorStatus
@@ -283,20 +284,9 @@ class StimulatorBridgeNode(Node):
                 msg.fault = StimulatorStatus.FAULT_TRANSPORT_ERROR
                 msg.fault_reason = 'configure failed: ' + self._fail_reason
         else:
-            s = self.core.status()
-            msg.state = s.state
-            msg.fault = s.fault
-            msg.fault_reason = s.fault_reason
-            msg.transport = s.transport
-            msg.output_enabled = s.output_enabled
-            msg.emergency_stop_latched = s.emergency_stop_latched
-            msg.frames_sent = s.frames_sent
-            msg.frames_acknowledged = s.frames_acknowledged
-            msg.frames_rejected = s.frames_rejected
-            msg.commands_received = s.commands_received
-            msg.commands_rejected = s.commands_rejected
-            msg.pulse_width_us = s.pulse_width_us
-            msg.current_ma = s.current_ma
+            status = self.core.status()
+            for field in dataclasses.fields(status):   # named as in StimulatorStatus
+                setattr(msg, field.name, getattr(status, field.name))
         self.pub_status.publish(msg)
 
     def _on_excitation(self, msg):
