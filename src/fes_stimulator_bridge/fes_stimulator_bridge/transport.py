@@ -449,12 +449,8 @@ class ScienceMode2Transport(HostTransport):
 
     Parameters
     ----------
-    link : Link
-        The byte link.
-    name : str
-        Transport name reported in the status.
-    on_frame : FrameCallback or None
-        Called for every frame written or read (from the caller's or the reader thread).
+    link, name, on_frame
+        As for :class:`HostTransport` (``on_frame`` runs in the caller's or the reader thread).
     ack_timeout_s : float
         Time-out of each acknowledgement, s (the document's MaxResponseTime is 0.1 s).
     init_timeout_s : float

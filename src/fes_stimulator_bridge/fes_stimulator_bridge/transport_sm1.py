@@ -112,13 +112,10 @@ class ScienceMode1Transport(HostTransport):
 
     Parameters
     ----------
-    link : Link
-        The byte link.
-    name : str
-        Transport name reported in the status.
-    on_frame : FrameCallback or None
-        Called for every frame written and every byte read (packet number always 0: the
-        protocol has none).
+    link, name, on_frame
+        As for :class:`~fes_stimulator_bridge.transport.HostTransport`; ``on_frame`` is called
+        for every frame written and every byte read (packet number always 0: the protocol has
+        none).
     ack_timeout_s : float
         Time-out of each acknowledgement, s.
     host_deadman_s : float
