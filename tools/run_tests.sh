@@ -10,5 +10,5 @@ export FASTRTPS_DEFAULT_PROFILES_FILE="$ROOT/config/dds/fastdds_profile.xml"
 export PYTHONDONTWRITEBYTECODE=1
 echo "[tests] ROS_DOMAIN_ID=$ROS_DOMAIN_ID"
 # --reruns 1: a failed test runs once more (real-time tests on a noisy 2-core VM); the rerun
-# is reported as R in the progress and counted in the summary line.
-python -m pytest -p no:cacheprovider --import-mode=importlib --reruns 1 src/*/test tests "$@"
+# is reported as R in the progress, named in the short summary (-rR) and counted in the last line.
+python -m pytest -p no:cacheprovider --import-mode=importlib --reruns 1 -rR src/*/test tests "$@"
