@@ -39,11 +39,16 @@ from fes_stimulator_bridge.device import FAULTS, RehaStim2Device
 class Emulator:
     """A RehaStim2 on a pty, run by a background thread.
 
+    The device model is built from the class attribute ``device_class`` (called with the send
+    function and the start time); another device's emulator only overrides it.
+
     Parameters
     ----------
     link_path : str or None
         If given, a symbolic link to the pty slave is created there.
     """
+
+    device_class = RehaStim2Device
 
     def __init__(self, link_path: Optional[str] = None):
         self.link_path = link_path
@@ -53,7 +58,7 @@ class Emulator:
         self._lock = threading.Lock()
         self._running = False
         self._thread = None
-        self.device = RehaStim2Device(self._send, time.monotonic())
+        self.device = self.device_class(self._send, time.monotonic())
         self.rx_log: List[tuple] = []
 
     def _send(self, data: bytes) -> None:

@@ -20,7 +20,6 @@ interface of :class:`fes_stimulator_bridge.emulator.Emulator` (``start``, ``inje
 
 import random
 import sys
-import time
 from typing import Callable, List, Optional, Tuple
 
 from fes_stimulator_bridge import sciencemode1 as sm1
@@ -138,17 +137,12 @@ class RehaStimDevice:
 
 
 class Sm1Emulator(Emulator):
-    """A RehaStim on a pty (same interface as the RehaStim2 :class:`Emulator`).
+    """A RehaStim on a pty: the RehaStim2 :class:`Emulator` serving a :class:`RehaStimDevice`.
 
-    Parameters
-    ----------
-    link_path : str or None
-        If given, a symbolic link to the pty slave is created there.
+    Same interface and parameter (``link_path``) as :class:`Emulator`.
     """
 
-    def __init__(self, link_path: Optional[str] = None):
-        super().__init__(link_path)
-        self.device = RehaStimDevice(self._send, time.monotonic())
+    device_class = RehaStimDevice
 
 
 def main(argv: Optional[List[str]] = None) -> int:

@@ -5,8 +5,8 @@
 - ``spin_until(executor, predicate, timeout_s=5.0)`` and ``wait_until(predicate, timeout_s=2.0)``
   (the latter without ROS).
 - ``peer``: a node publishing excitations and recording the bridge's delivered commands and
-  status; ``make_bridge(**params)``: a bridge node with ``autostart`` off. Both are destroyed
-  after the test.
+  status; ``executor``: a single-threaded executor spinning it; ``make_bridge(**params)``: a
+  bridge node with ``autostart`` off. All are shut down or destroyed after the test.
 - ``serial_protocol``: every test asking for it runs once per serial protocol (ScienceMode2 on
   the RehaStim2 emulator, ScienceMode1 on the RehaStim emulator), with what differs between
   them in a :class:`SerialProtocol`.
@@ -98,6 +98,17 @@ def peer(ros_context):
     helper = Peer()
     yield helper
     helper.node.destroy_node()
+
+
+@pytest.fixture
+def executor(peer):
+    """Yield a single-threaded executor spinning the ``peer`` node (add bridge nodes to it)."""
+    from rclpy.executors import SingleThreadedExecutor
+
+    ex = SingleThreadedExecutor()
+    ex.add_node(peer.node)
+    yield ex
+    ex.shutdown()
 
 
 @pytest.fixture

@@ -12,40 +12,34 @@ import sys
 from fes_msgs.msg import StimulatorStatus
 from fes_tools import topics
 import pytest
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.lifecycle import TransitionCallbackReturn
 from std_srvs.srv import Trigger
 
 
-def test_lifecycle_transitions_gate_output(make_bridge, peer, spin_until):
+def test_lifecycle_transitions_gate_output(make_bridge, peer, executor, spin_until):
     node = make_bridge()
-    ex = SingleThreadedExecutor()
-    ex.add_node(node)
-    ex.add_node(peer.node)
-    try:
-        assert node.trigger_configure() == TransitionCallbackReturn.SUCCESS
-        device = node.core.transport.link.device
-        assert spin_until(ex, lambda: peer.pub.get_subscription_count() > 0)
-        peer.send([0.5] * 4)                         # configured, not active: nothing sent
-        spin_until(ex, lambda: False, 0.2)
-        assert not device.stimulating and node.core.commands_received >= 1
-        assert node.trigger_activate() == TransitionCallbackReturn.SUCCESS
+    executor.add_node(node)
+    assert node.trigger_configure() == TransitionCallbackReturn.SUCCESS
+    device = node.core.transport.link.device
+    assert spin_until(executor, lambda: peer.pub.get_subscription_count() > 0)
+    peer.send([0.5] * 4)                         # configured, not active: nothing sent
+    spin_until(executor, lambda: False, 0.2)
+    assert not device.stimulating and node.core.commands_received >= 1
+    assert node.trigger_activate() == TransitionCallbackReturn.SUCCESS
 
-        def stimulating():
-            peer.send([0.5] * 4)
-            return device.stimulating and any(m.pulse_width_us[0] > 0 for m in peer.delivered)
-        assert spin_until(ex, stimulating)
-        last = peer.delivered[-1]
-        assert list(last.channel) == [1, 2, 3, 4] and last.frequency_hz == 33.0
-        assert node.trigger_deactivate() == TransitionCallbackReturn.SUCCESS
-        assert not device.stimulating
-        assert spin_until(ex, lambda: list(peer.delivered[-1].pulse_width_us) == [0.0] * 4)
-        assert spin_until(ex, lambda: peer.status and peer.status[-1].state
-                          == StimulatorStatus.STATE_INACTIVE)
-        assert node.trigger_cleanup() == TransitionCallbackReturn.SUCCESS
-        assert node.core is None
-    finally:
-        ex.shutdown()
+    def stimulating():
+        peer.send([0.5] * 4)
+        return device.stimulating and any(m.pulse_width_us[0] > 0 for m in peer.delivered)
+    assert spin_until(executor, stimulating)
+    last = peer.delivered[-1]
+    assert list(last.channel) == [1, 2, 3, 4] and last.frequency_hz == 33.0
+    assert node.trigger_deactivate() == TransitionCallbackReturn.SUCCESS
+    assert not device.stimulating
+    assert spin_until(executor, lambda: list(peer.delivered[-1].pulse_width_us) == [0.0] * 4)
+    assert spin_until(executor, lambda: peer.status and peer.status[-1].state
+                      == StimulatorStatus.STATE_INACTIVE)
+    assert node.trigger_cleanup() == TransitionCallbackReturn.SUCCESS
+    assert node.core is None
 
 
 @pytest.mark.parametrize('kind,params,words', [
@@ -57,51 +51,42 @@ def test_lifecycle_transitions_gate_output(make_bridge, peer, spin_until):
                                frequency_hz=40.0), 'shorter than 3 pulse'),
     ('serial_sciencemode1', dict(serial_port='/nonexistent/tty'), 'cannot open serial port'),
 ])
-def test_configure_failures_are_clean_and_name_the_reason(make_bridge, peer, spin_until, kind,
-                                                          params, words):
+def test_configure_failures_are_clean_and_name_the_reason(make_bridge, peer, executor, spin_until,
+                                                          kind, params, words):
     node = make_bridge(transport=kind, **params)
-    ex = SingleThreadedExecutor()
-    ex.add_node(node)
-    ex.add_node(peer.node)
-    try:
-        assert node.trigger_configure() == TransitionCallbackReturn.FAILURE
-        assert spin_until(ex, lambda: peer.status and words in peer.status[-1].fault_reason)
-        assert peer.status[-1].state == StimulatorStatus.STATE_UNCONFIGURED
-    finally:
-        ex.shutdown()
+    executor.add_node(node)
+    assert node.trigger_configure() == TransitionCallbackReturn.FAILURE
+    assert spin_until(executor, lambda: peer.status and words in peer.status[-1].fault_reason)
+    assert peer.status[-1].state == StimulatorStatus.STATE_UNCONFIGURED
 
 
-def test_emergency_stop_service_latches_and_reset_clears(make_bridge, peer, spin_until):
+def test_emergency_stop_service_latches_and_reset_clears(make_bridge, peer, executor, spin_until):
     node = make_bridge()
-    ex = SingleThreadedExecutor()
-    ex.add_node(node)
-    ex.add_node(peer.node)
+    executor.add_node(node)
     estop = peer.node.create_client(Trigger, topics.EMERGENCY_STOP_SERVICE)
     reset = peer.node.create_client(Trigger, topics.RESET_SERVICE)
-    try:
-        node.trigger_configure()
-        node.trigger_activate()
-        device = node.core.transport.link.device
-        assert spin_until(ex, lambda: estop.service_is_ready() and reset.service_is_ready())
+    node.trigger_configure()
+    node.trigger_activate()
+    device = node.core.transport.link.device
+    assert spin_until(executor, lambda: estop.service_is_ready() and reset.service_is_ready())
 
-        def stimulating():
-            peer.send([0.5] * 4)
-            return device.stimulating
-        assert spin_until(ex, stimulating)
-        future = estop.call_async(Trigger.Request())
-        assert spin_until(ex, future.done) and future.result().success
-        assert not device.stimulating
-        assert not spin_until(ex, stimulating, 0.3)     # latched
-        assert peer.status[-1].emergency_stop_latched
-        future = reset.call_async(Trigger.Request())
-        assert spin_until(ex, future.done) and future.result().success
-        assert spin_until(ex, stimulating)
-    finally:
-        ex.shutdown()
+    def stimulating():
+        peer.send([0.5] * 4)
+        return device.stimulating
+    assert spin_until(executor, stimulating)
+    future = estop.call_async(Trigger.Request())
+    assert spin_until(executor, future.done) and future.result().success
+    assert not device.stimulating
+    assert not spin_until(executor, stimulating, 0.3)     # latched
+    assert peer.status[-1].emergency_stop_latched
+    future = reset.call_async(Trigger.Request())
+    assert spin_until(executor, future.done) and future.result().success
+    assert spin_until(executor, stimulating)
 
 
 @pytest.mark.parametrize('sig', [signal.SIGTERM, signal.SIGINT])
-def test_signal_sends_stop_before_exit(tmp_path, sig, serial_protocol, peer, spin_until):
+def test_signal_sends_stop_before_exit(tmp_path, sig, serial_protocol, peer, executor,
+                                       spin_until):
     link = str(tmp_path / 'stimulator')
     emu = serial_protocol.emulator(link)
     emu.start()
@@ -110,13 +95,11 @@ def test_signal_sends_stop_before_exit(tmp_path, sig, serial_protocol, peer, spi
          '-p', f'transport:={serial_protocol.transport}', '-p', f'serial_port:={link}',
          '-p', 'deadman_timeout_s:=1.0'],
         env=dict(os.environ), stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
-    ex = SingleThreadedExecutor()
-    ex.add_node(peer.node)
     try:
         def stimulating():
             peer.send([0.5] * 4)
             return emu.device.stimulating
-        assert spin_until(ex, stimulating, 15.0), proc.stdout.read1().decode()
+        assert spin_until(executor, stimulating, 15.0), proc.stdout.read1().decode()
         proc.send_signal(sig)
         rc = proc.wait(timeout=10.0)
         assert rc == 0, proc.stdout.read().decode()
@@ -127,5 +110,4 @@ def test_signal_sends_stop_before_exit(tmp_path, sig, serial_protocol, peer, spi
     finally:
         if proc.poll() is None:
             proc.kill()
-        ex.shutdown()
         emu.stop()

@@ -291,7 +291,8 @@ def test_node_delivers_continuously_under_load_and_cleanup_stops_the_device(tmp_
 
 
 @pytest.mark.parametrize('sig', [signal.SIGINT])
-def test_bridge_process_under_load_stops_the_device_on_signal(tmp_path, sig, peer, wait_until):
+def test_bridge_process_under_load_stops_the_device_on_signal(tmp_path, sig, peer, executor,
+                                                              wait_until):
     """Bridge executable under CPU load, 3 s at 50 Hz, then SIGINT: its stop reaches the device."""
     emu, link = _start_emulator(tmp_path, wait_until)
     bridge = subprocess.Popen(
@@ -299,8 +300,6 @@ def test_bridge_process_under_load_stops_the_device_on_signal(tmp_path, sig, pee
          '-p', 'transport:=serial', '-p', f'serial_port:={link}',
          '-p', 'deadman_timeout_s:=0.5'],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
-    executor = SingleThreadedExecutor()
-    executor.add_node(peer.node)
     try:
         def active():
             executor.spin_once(timeout_sec=0.05)
@@ -319,6 +318,5 @@ def test_bridge_process_under_load_stops_the_device_on_signal(tmp_path, sig, pee
     finally:
         if bridge.poll() is None:
             bridge.kill()
-        executor.shutdown()
         log = _stop_emulator(emu, tmp_path)
     _assert_stopped_by_the_bridge(log)

@@ -5,34 +5,29 @@ both protocols in test_bridge_node.py; fixtures are in conftest.py.
 """
 
 import pytest
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.lifecycle import TransitionCallbackReturn
 
 from fes_stimulator_bridge import sciencemode1 as sm1
 
 
-def test_lifecycle_over_mock_sciencemode1_stops_on_deactivate(make_bridge, peer, spin_until):
+def test_lifecycle_over_mock_sciencemode1_stops_on_deactivate(make_bridge, peer, executor,
+                                                              spin_until):
     node = make_bridge(transport='mock_sciencemode1')
-    ex = SingleThreadedExecutor()
-    ex.add_node(node)
-    ex.add_node(peer.node)
-    try:
-        assert node.trigger_configure() == TransitionCallbackReturn.SUCCESS
-        transport = node.core.transport
-        assert transport.name == 'mock_sciencemode1'
-        assert transport.host_deadman_s == pytest.approx(1.2)
-        device = transport.link.device
-        assert node.trigger_activate() == TransitionCallbackReturn.SUCCESS
-        assert spin_until(ex, lambda: peer.pub.get_subscription_count() > 0)
+    executor.add_node(node)
+    assert node.trigger_configure() == TransitionCallbackReturn.SUCCESS
+    transport = node.core.transport
+    assert transport.name == 'mock_sciencemode1'
+    assert transport.host_deadman_s == pytest.approx(1.2)
+    device = transport.link.device
+    assert node.trigger_activate() == TransitionCallbackReturn.SUCCESS
+    assert spin_until(executor, lambda: peer.pub.get_subscription_count() > 0)
 
-        def stimulating():
-            peer.send([0.5] * 4)
-            return device.stimulating
-        assert spin_until(ex, stimulating)
-        assert spin_until(ex, lambda: peer.status and peer.status[-1].transport
-                          == 'mock_sciencemode1')
-        assert node.trigger_deactivate() == TransitionCallbackReturn.SUCCESS
-        assert not device.running and device.received[-1][1].ident == sm1.IDENT_STOP
-        assert node.trigger_cleanup() == TransitionCallbackReturn.SUCCESS
-    finally:
-        ex.shutdown()
+    def stimulating():
+        peer.send([0.5] * 4)
+        return device.stimulating
+    assert spin_until(executor, stimulating)
+    assert spin_until(executor, lambda: peer.status and peer.status[-1].transport
+                      == 'mock_sciencemode1')
+    assert node.trigger_deactivate() == TransitionCallbackReturn.SUCCESS
+    assert not device.running and device.received[-1][1].ident == sm1.IDENT_STOP
+    assert node.trigger_cleanup() == TransitionCallbackReturn.SUCCESS
