@@ -28,6 +28,7 @@ setup(
     entry_points={
         'console_scripts': [
             'controller = fes_controller.controller_node:main',
+            'feasibility = fes_controller.feasibility:main',
         ],
     },
 )
