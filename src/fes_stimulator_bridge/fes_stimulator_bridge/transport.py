@@ -328,8 +328,10 @@ class HostTransport(Transport):
     - ``_on_fault(code, first)``: wake the waiting caller and send a stop after a fault;
     - ``_stop_without_ack()``: a best-effort stop that does not wait for an ack;
     - ``_stop_needed_on_close()``: whether :meth:`close` must send a stop;
-    - optional ``_reader_pass_done(started_s)`` (after each read) and ``_on_close()`` (after the
-      threads stopped, before the link closes).
+    - optional ``_on_close()`` (after the threads stopped, before the link closes).
+
+    Shared for the protocols' acknowledgements: :meth:`_ack_arrived_by` tells an ack that the
+    device sent in time but a loaded host parsed late from one that did not come.
 
     Parameters
     ----------
@@ -357,6 +359,10 @@ class HostTransport(Transport):
         self._opened = False
         self._stimulating = False
         self._threads: List[threading.Thread] = []
+        # Monotonic time at which the reader's last completed pass started its read: every byte
+        # that had arrived by then has been parsed and handled (acks set their events).
+        self._reader_pass_s = 0.0
+        self._reader_cond = threading.Condition()
         self.frames_sent = 0
         self.frames_acknowledged = 0
         self.frames_received = 0
@@ -373,9 +379,6 @@ class HostTransport(Transport):
 
     def _stop_needed_on_close(self) -> bool:
         raise NotImplementedError
-
-    def _reader_pass_done(self, started_s: float) -> None:
-        """Run after each read of the reader thread (``started_s``: when the read began)."""
 
     def _on_close(self) -> None:
         """Run by :meth:`close` after the threads stopped, before the link is closed."""
@@ -395,7 +398,31 @@ class HostTransport(Transport):
             first = self._fault is None
             if first:
                 self._fault = TransportFault(code, reason)
+        with self._reader_cond:
+            self._reader_cond.notify_all()
         self._on_fault(code, first)
+
+    def _reader_pass_done(self, started_s: float) -> None:
+        """Record that every byte that had arrived by ``started_s`` has been handled."""
+        with self._reader_cond:
+            self._reader_pass_s = started_s
+            self._reader_cond.notify_all()
+
+    def _ack_arrived_by(self, event: threading.Event, deadline_s: float) -> bool:
+        """Tell whether an ack missing at ``deadline_s`` had in fact arrived by then.
+
+        The ack time-out measures the device, not this process: on a loaded host the reader
+        thread may not have run for a while, leaving the ack unparsed in the driver's buffer.
+        Wait (at most ``READER_GRACE_S``) until the reader has completed a pass that started
+        reading at or after the deadline; an ack that is still missing then did not arrive in
+        time. A reader that does not complete such a pass within the grace is a fault too.
+        """
+        with self._reader_cond:
+            self._reader_cond.wait_for(
+                lambda: (self._reader_pass_s >= deadline_s or event.is_set()
+                         or self._fault is not None or not self._running),
+                timeout=READER_GRACE_S)
+        return event.is_set() and self._fault is None
 
     def _device_lost(self, exc: OSError) -> None:
         self._set_fault(safety.FAULT_DEVICE_LOST,
@@ -473,10 +500,6 @@ class ScienceMode2Transport(HostTransport):
         self._ack_events = {}
         self._init_event = threading.Event()
         self._init_pn = 0
-        # Monotonic time at which the reader's last completed pass started its read: every byte
-        # that had arrived by then has been parsed and handled (acks set their events).
-        self._reader_pass_s = 0.0
-        self._reader_cond = threading.Condition()
         self._last_tx_s = 0.0
         self._parser = sm2.FrameParser()
         self.device_version: Optional[int] = None
@@ -494,8 +517,6 @@ class ScienceMode2Transport(HostTransport):
         for event in list(self._ack_events.values()):
             event.set()
         self._init_event.set()
-        with self._reader_cond:
-            self._reader_cond.notify_all()
         if first and self._opened:
             self._best_effort_stop()
 
@@ -585,29 +606,7 @@ class ScienceMode2Transport(HostTransport):
         self.frames_acknowledged += 1
         return packet
 
-    def _ack_arrived_by(self, event: threading.Event, deadline_s: float) -> bool:
-        """Tell whether an ack missing at ``deadline_s`` had in fact arrived by then.
-
-        The ack time-out measures the device, not this process: on a loaded host the reader
-        thread may not have run for a while, leaving the ack unparsed in the driver's buffer.
-        Wait (at most ``READER_GRACE_S``) until the reader has completed a pass that started
-        reading at or after the deadline; an ack that is still missing then did not arrive in
-        time. A reader that does not complete such a pass within the grace is a fault too.
-        """
-        with self._reader_cond:
-            self._reader_cond.wait_for(
-                lambda: (self._reader_pass_s >= deadline_s or event.is_set()
-                         or self._fault is not None or not self._running),
-                timeout=READER_GRACE_S)
-        return event.is_set() and self._fault is None
-
     # -- threads --------------------------------------------------------------------------------
-    def _reader_pass_done(self, started_s: float) -> None:
-        """Record that every byte that had arrived by ``started_s`` has been handled."""
-        with self._reader_cond:
-            self._reader_pass_s = started_s
-            self._reader_cond.notify_all()
-
     def _process(self, data: bytes) -> None:
         garbage_before = self._parser.garbage_bytes
         for packet, raw, problem in self._parser.feed(data):

@@ -1,4 +1,4 @@
-"""ScienceMode2 serial path on a loaded host: late threads are not device faults, real ones are.
+"""Serial path on a loaded host: late threads are not device faults, real ones are.
 
 Regression tests of the closed-loop failure over the emulator pty: on a loaded 2-core machine
 pyserial's ``Serial.write`` raised ``Write timeout`` after ``os.write`` had already taken every
@@ -7,11 +7,13 @@ in the driver's buffer while the reader thread waited for the CPU was taken for 
 Either latched a fault, the keep-alive stopped, and the stop at exit was skipped.
 
 The link- and transport-level tests reproduce both deterministically (they fail on the previous
-transport). The node-level tests run the bridge under a moderate load and check the behaviour
-end to end; heavier artificial GIL load makes the previous transport fail them too, but also
-starves every thread of the process for over 1.2 s at times (then the device watchdog rightly
-resets), so they are kept at a load where only a defect fails them. (That closing while
-stimulating sends a stop is proved for both protocols in test_bridge_transport.py.)
+transport); the transport-level ones run for ScienceMode2 and ScienceMode1 (whose transport
+lacked the late-reader grace until the shared HostTransport got it). The node-level tests run
+the bridge under a moderate load and check the behaviour end to end; heavier artificial GIL
+load makes the previous transport fail them too, but also starves every thread of the process
+for over 1.2 s at times (then the device watchdog rightly resets), so they are kept at a load
+where only a defect fails them. (That closing while stimulating sends a stop is proved for both
+protocols in test_bridge_transport.py.)
 """
 
 import os
@@ -108,41 +110,40 @@ def test_write_timeout_must_be_positive():
         tp.SerialLink('/dev/null', write_timeout_s=0.0)
 
 
-# -- transport level: a reader thread that runs late -------------------------------------------
-class LateReaderLink(tp.DeviceLink):
-    """Mock device link whose reader is descheduled before every read once ``late`` is set."""
+# -- transport level: a reader thread that runs late (both protocols) -------------------------
+def _late_reader_transport(protocol):
+    """Mock transport whose reader thread is descheduled before every read once opened."""
+    transport = protocol.make_mock()
+    link = transport.link
+    real_read = link.read
+    late = threading.Event()
 
-    late = False
-
-    def read(self, timeout_s):
-        if self.late:
+    def descheduled_read(timeout_s):
+        if late.is_set():
             time.sleep(DESCHEDULED_S)
-        return super().read(timeout_s)
+        return real_read(timeout_s)
 
-
-def _late_reader_transport():
-    link = LateReaderLink()
-    transport = tp.ScienceMode2Transport(link, 'mock')
+    link.read = descheduled_read
     transport.open(CFG)
-    link.late = True
+    late.set()
     return transport, link
 
 
-def test_ack_parsed_late_by_a_descheduled_reader_is_not_a_missing_ack():
-    transport, link = _late_reader_transport()
+def test_ack_parsed_late_by_a_descheduled_reader_is_not_a_missing_ack(serial_protocol):
+    transport, link = _late_reader_transport(serial_protocol)
     try:
         for _ in range(5):
             transport.update(PULSES)
         assert transport.fault() is None
         assert link.device.stimulating
         transport.stop()
-        assert not link.device.stimulating
+        assert serial_protocol.stopped(link.device)
     finally:
         transport.close()
 
 
-def test_missing_ack_is_still_a_fault_with_a_late_reader(wait_until):
-    transport, link = _late_reader_transport()
+def test_missing_ack_is_still_a_fault_with_a_late_reader(serial_protocol, wait_until):
+    transport, link = _late_reader_transport(serial_protocol)
     try:
         transport.update(PULSES)
         link.device.inject('no_ack')
@@ -155,8 +156,8 @@ def test_missing_ack_is_still_a_fault_with_a_late_reader(wait_until):
         # device watchdog.
         assert elapsed < transport.ack_timeout_s + tp.READER_GRACE_S
         # The fault sent a stop without waiting for its ack: the device no longer stimulates.
-        assert wait_until(lambda: not link.device.stimulating, 3.0)
-        assert link.device.received[-1][1].command == sm2.STOP_CHANNEL_LIST_MODE
+        assert wait_until(lambda: serial_protocol.stopped(link.device), 3.0)
+        assert serial_protocol.commands(link.device)[-1] == serial_protocol.stop
     finally:
         transport.close()
 
