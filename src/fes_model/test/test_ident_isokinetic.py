@@ -14,28 +14,18 @@ import numpy as np
 import pytest
 
 from fes_model.conventions import KNEE_EXTENSOR
-from fes_model.identification.examples import TRUE_OVERRIDES, true_profile
+from fes_model.identification.examples import TRUE_OVERRIDES
 from fes_model.identification.fitting import IdentificationError, NotIdentifiableWarning
 from fes_model.identification.isokinetic import identify_isokinetic
 from fes_model.identification.recording import Recording, StimulationRecord
 from fes_model.identification.simulate import (isokinetic_protocol, simulate_isokinetic,
                                                simulate_isometric)
 from fes_model.plant import Plant
-from fes_model.profile import load_profile, profile_with_overrides
+from fes_model.profile import profile_with_overrides
 
 KEY = 'muscles.knee_extensor.torque_velocity'
 B1 = TRUE_OVERRIDES[f'{KEY}.b1_s_per_rad']
 MAX_FACTOR = TRUE_OVERRIDES[f'{KEY}.max_factor']
-
-
-@pytest.fixture(scope='module')
-def prior():
-    return load_profile('paraplegic_t10')
-
-
-@pytest.fixture(scope='module')
-def truth(prior):
-    return true_profile(prior)
 
 
 @pytest.fixture(scope='module')

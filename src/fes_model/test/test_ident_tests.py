@@ -15,24 +15,13 @@ import pytest
 
 from fes_model.conventions import KNEE_EXTENSOR
 from fes_model.identification.activation import identify_activation
-from fes_model.identification.examples import ISOMETRIC_ANGLES_RAD, TRUE_OVERRIDES, true_profile
+from fes_model.identification.examples import ISOMETRIC_ANGLES_RAD, TRUE_OVERRIDES
 from fes_model.identification.fitting import IdentificationError, NotIdentifiableWarning
 from fes_model.identification.isometric import identify_isometric
 from fes_model.identification.pendulum import identify_pendulum, passive_moment, PASSIVE_KEYS
 from fes_model.identification.recording import Recording, StimulationRecord
 from fes_model.identification.simulate import (ramp_step_protocol, simulate_isometric,
                                                simulate_pendulum, simulate_stimulation_test)
-from fes_model.profile import load_profile
-
-
-@pytest.fixture(scope='module')
-def prior():
-    return load_profile('paraplegic_t10')
-
-
-@pytest.fixture(scope='module')
-def truth(prior):
-    return true_profile(prior)
 
 
 @pytest.fixture(scope='module')
