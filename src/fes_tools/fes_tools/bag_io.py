@@ -555,7 +555,7 @@ class BagReader:
                 with open(path, 'rb') as stream:
                     reader = make_reader(stream)
                     for schema, channel, message in reader.iter_messages(
-                            topics=topics, start_time=start_time_ns, end_time=end_time_ns,
+                            topics=topics, starting_at=start_time_ns, ending_before=end_time_ns,
                             log_time_order=True):
                         yield RawMessage(
                             topic=channel.topic,
