@@ -78,6 +78,8 @@ class MpcSettings:
     # SQP iterations of the fast path when the warm start is cold (first sample, after a
     # reset or after commanding zero): converges the first plan before real-time iterations.
     cold_start_iterations: int = 10
+    # Steps tracked first by a cold start; longer horizons grow from it (FastSolver._schedule).
+    cold_start_horizon_steps: int = 25
     ipopt_tol: float = 1e-8
     ipopt_max_iter: int = 200
     # Compile the fast path's QP builder with gcc (else CasADi's virtual machine evaluates it).
@@ -110,6 +112,10 @@ class MpcSettings:
         if not (math.isfinite(latency) and 0.0 <= latency <= 0.2):
             raise ControllerConfigError(
                 f'command_latency_s must be in [0, 0.2] s, got {self.command_latency_s}')
+        if not 2 <= int(self.cold_start_horizon_steps) <= 200:
+            raise ControllerConfigError(
+                f'cold_start_horizon_steps must be in [2, 200], got '
+                f'{self.cold_start_horizon_steps}')
         if int(self.max_consecutive_failures) < 1:
             raise ControllerConfigError(
                 f'max_consecutive_failures must be >= 1, got {self.max_consecutive_failures}')
@@ -433,16 +439,21 @@ class FastSolver:
             hip, knee = joint_angles(xk, w[:, k + 1])
             hips.append(hip)
             knees.append(knee)
+        # Per-step weights of the tracking residuals: all 1 in the problem itself; the cold
+        # start converges the near term first (zero weights beyond it, see solve()).
+        step_weight = ca.MX.sym('step_weight', n)
         w_hip = ca.sqrt(lam[0] * h) / norm[0]
         w_knee = ca.sqrt(h) / norm[1]
-        jac = ca.vertcat(-w_hip * ca.vertcat(*hip_rows), -w_knee * ca.vertcat(*knee_rows))
-        r_y = ca.vertcat(w_hip * (ref[0, :].T - ca.vertcat(*hips)),
-                         w_knee * (ref[1, :].T - ca.vertcat(*knees)))
+        weight_rows = ca.diag(step_weight)
+        jac = ca.vertcat(-w_hip * ca.mtimes(weight_rows, ca.vertcat(*hip_rows)),
+                         -w_knee * ca.mtimes(weight_rows, ca.vertcat(*knee_rows)))
+        r_y = ca.vertcat(w_hip * step_weight * (ref[0, :].T - ca.vertcat(*hips)),
+                         w_knee * step_weight * (ref[1, :].T - ca.vertcat(*knees)))
         uv = ca.vec(u)
         hess = ca.densify(ca.mtimes(jac.T, jac) + lam[1] * h * ca.MX.eye(NU * n))
         grad = ca.densify(ca.mtimes(jac.T, r_y) + lam[1] * h * uv)
-        inputs = [u, x0, past, w, ref, norm, lam]
-        names = ['u', 'x0', 'past', 'w', 'ref', 'norm', 'lam']
+        inputs = [u, x0, past, w, ref, norm, lam, step_weight]
+        names = ['u', 'x0', 'past', 'w', 'ref', 'norm', 'lam', 'step_weight']
         cost = ca.sumsqr(r_y) + lam[1] * h * ca.sumsqr(uv)
         qp_data = ca.Function('fes_mpc_qp_' + model.name, inputs, [hess, grad, cost],
                               names, ['H', 'g', 'cost'])
@@ -464,13 +475,14 @@ class FastSolver:
         self._ref_buf = np.zeros(2 * n)
         self._norm_buf = np.zeros(2)
         self._lam_buf = np.zeros(2)
+        self._weight_buf = np.ones(n)
         self._hess_buf = np.zeros((nv, nv))
         self._grad_buf = np.zeros(nv)
         self._cost_buf = np.zeros(1)
         self._roll_buf = np.zeros((n + 1, nx))
         self._qp_eval = self._bind(qp_data, [self._u_buf, self._x0_buf, self._past_buf,
                                              self._w_buf, self._ref_buf, self._norm_buf,
-                                             self._lam_buf],
+                                             self._lam_buf, self._weight_buf],
                                    [self._hess_buf, self._grad_buf, self._cost_buf])
         self._roll_eval = self._bind(roll, [self._u_buf, self._x0_buf, self._past_buf,
                                             self._w_buf], [self._roll_buf])
@@ -479,8 +491,12 @@ class FastSolver:
                            {'error_on_fail': False})
         self.last_qp = ''
 
-    def _terms(self, xs, uv, data):
-        """Eq. 8 residuals (hip, knee, excitation) of the prediction ``xs`` under ``uv``."""
+    def _terms(self, xs, uv, data, step_weight=1.0):
+        """Eq. 8 residuals (hip, knee, excitation) of the prediction ``xs`` under ``uv``.
+
+        ``step_weight`` (scalar or (N,), None: 1) weights the tracking residuals per step.
+        """
+        step_weight = 1.0 if step_weight is None else step_weight
         s = self.settings
         h = self._h
         w = np.asarray(data.w, float)
@@ -488,8 +504,8 @@ class FastSolver:
         knee = xs[1:, X_KNEE]
         ref = np.asarray(data.reference, float)
         hip_max, knee_max = data.angle_max_rad
-        r_hip = math.sqrt(s.lambda1 * h) * (ref[:, 0] - hip) / hip_max
-        r_knee = math.sqrt(h) * (ref[:, 1] - knee) / knee_max
+        r_hip = math.sqrt(s.lambda1 * h) * step_weight * (ref[:, 0] - hip) / hip_max
+        r_knee = math.sqrt(h) * step_weight * (ref[:, 1] - knee) / knee_max
         r_u = math.sqrt(s.lambda2 * h) * uv
         return r_hip, r_knee, r_u
 
@@ -516,14 +532,37 @@ class FastSolver:
             self._norm_buf[:] = np.asarray(data.angle_max_rad, float).ravel()
             self._lam_buf[:] = (s.lambda1, s.lambda2)
 
-    def qp_matrices(self, uv, data):
+    def qp_matrices(self, uv, data, step_weight=None):
         """Condensed Gauss-Newton QP (H, g, cost) at the commands ``uv`` (flat, step-major).
 
-        The returned arrays are copies (the bound buffers are reused by the next call).
+        ``step_weight`` (N,) weights the tracking residuals per step (default all 1). The
+        returned arrays are copies (the bound buffers are reused by the next call).
         """
+        self._weight_buf[:] = 1.0 if step_weight is None else step_weight
         self._load(uv, data, with_reference=True)
         self._qp_eval()
         return self._hess_buf.copy(), self._grad_buf.copy(), float(self._cost_buf[0])
+
+    def _schedule(self, cold):
+        """Yield (tracking weight per step or None, iterations) of one solve.
+
+        Warm: the problem itself, ``fast_iterations``. Cold (no plan to start from): the
+        Gauss-Newton iterations from a zero plan converge to a plan that lets the leg collapse
+        when the horizon is long (35 steps: the knee through full flexion), so the first
+        ``cold_start_horizon_steps`` are tracked first (``cold_start_iterations``) and the
+        horizon then grows by 5 steps per 3 iterations.
+        """
+        s = self.settings
+        if not cold:
+            yield None, s.fast_iterations
+            return
+        near = min(self.n, int(s.cold_start_horizon_steps))
+        if near >= self.n:
+            yield None, s.cold_start_iterations
+            return
+        for stage, steps in enumerate(list(range(near, self.n, 5)) + [self.n]):
+            weight = (np.arange(self.n) < steps).astype(float)
+            yield weight, (s.cold_start_iterations if stage == 0 else 3)
 
     def solve(self, data, u_guess, x_guess=None, cold=False):
         """Gauss-Newton step(s) from ``u_guess`` (N, 4); returns a SolveResult.
@@ -536,41 +575,43 @@ class FastSolver:
         success = True
         status = 'SOLVER_RET_SUCCESS'
         iterations = 0
-        n_iter = self.settings.cold_start_iterations if cold else self.settings.fast_iterations
         xs = None
-        for _ in range(int(n_iter)):
-            hess, grad, cost0 = self.qp_matrices(uv, data)
-            iterations += 1
-            guess = np.where(uv <= 1e-9, LOWER, np.where(uv >= 1.0 - 1e-9, UPPER, FREE))
-            step, ok, _, _ = solve_box_qp(hess, grad, -uv, 1.0 - uv, guess)
-            self.last_qp = 'pdas'
-            if not ok:
-                sol = self.qp(h=hess, g=grad, lbx=-uv, ubx=1.0 - uv)
-                stats = self.qp.stats()
-                step = np.asarray(sol['x']).ravel()
-                self.last_qp = 'daqp'
-                if not stats.get('success', False):
-                    success = False
-                    status = str(stats.get('unified_return_status', 'QP failed'))
+        for weight, n_iter in self._schedule(cold):
+            for _ in range(int(n_iter)):
+                hess, grad, cost0 = self.qp_matrices(uv, data, weight)
+                iterations += 1
+                guess = np.where(uv <= 1e-9, LOWER, np.where(uv >= 1.0 - 1e-9, UPPER, FREE))
+                step, ok, _, _ = solve_box_qp(hess, grad, -uv, 1.0 - uv, guess)
+                self.last_qp = 'pdas'
+                if not ok:
+                    sol = self.qp(h=hess, g=grad, lbx=-uv, ubx=1.0 - uv)
+                    stats = self.qp.stats()
+                    step = np.asarray(sol['x']).ravel()
+                    self.last_qp = 'daqp'
+                    if not stats.get('success', False):
+                        success = False
+                        status = str(stats.get('unified_return_status', 'QP failed'))
+                        break
+                if not np.all(np.isfinite(step)):
+                    success, status = False, 'non-finite QP step'
                     break
-            if not np.all(np.isfinite(step)):
-                success, status = False, 'non-finite QP step'
-                break
-            # Backtracking on the cost itself (the Gauss-Newton model can overshoot where the
-            # leg is far from linear): never accept a plan worse than the warm start.
-            alpha = 1.0
-            for _ in range(4):
-                cand = np.clip(uv + alpha * step, 0.0, 1.0)
-                xs_c = self.rollout(cand, data)
-                terms = self._terms(xs_c, cand, data)
-                cost_c = float(sum(r @ r for r in terms))
-                if np.isfinite(cost_c) and cost_c <= cost0:
+                # Backtracking on the cost itself (the Gauss-Newton model can overshoot where
+                # the leg is far from linear): never accept a plan worse than the warm start.
+                alpha = 1.0
+                for _ in range(4):
+                    cand = np.clip(uv + alpha * step, 0.0, 1.0)
+                    xs_c = self.rollout(cand, data)
+                    terms = self._terms(xs_c, cand, data, weight)
+                    cost_c = float(sum(r @ r for r in terms))
+                    if np.isfinite(cost_c) and cost_c <= cost0:
+                        break
+                    alpha *= 0.5
+                else:
                     break
-                alpha *= 0.5
-            else:
-                break
-            uv, xs = cand, xs_c
-            if np.max(np.abs(alpha * step)) < 1e-10:
+                uv, xs = cand, xs_c
+                if np.max(np.abs(alpha * step)) < 1e-10:
+                    break
+            if not success:
                 break
         if xs is None:
             xs = self.rollout(uv, data)

@@ -262,6 +262,8 @@ def test_bad_settings_are_named():
         MpcSettings(solver='acados').validate()
     with pytest.raises(ControllerConfigError, match='horizon_steps'):
         MpcSettings(horizon_steps=1).validate()
+    with pytest.raises(ControllerConfigError, match='cold_start_horizon_steps'):
+        MpcSettings(cold_start_horizon_steps=1).validate()
     with pytest.raises(ControllerConfigError, match='delay_s'):
         delay_steps([0.03, -1, 0, 0], 0.02)
 
@@ -278,3 +280,25 @@ def test_command_latency_adds_to_the_muscle_delay(able_model):
         MpcSettings(command_latency_s=-0.001).validate()
     with pytest.raises(ControllerConfigError, match='command_latency_s'):
         MpcSettings(command_latency_s=float('nan')).validate()
+
+
+def test_cold_start_of_a_long_horizon_tracks_the_near_term_first(able_model):
+    # From a zero plan the Gauss-Newton iterations over 35 steps (0.7 s) converge to a plan
+    # that lets the knee fall through full flexion; growing the tracked horizon from 25 steps
+    # finds the plan that tracks. Same problem, same iteration budget per stage.
+    from fes_tools.gait_data import load_reference_gait
+    gait = load_reference_gait()
+    model = PredictionModel.from_leg_model(able_model, 'full', 0.02, 4)
+    data = problem_from_gait(model, gait, 0.0, 35)
+    data.past_excitation[:] = 0.0
+    costs, knee_max = {}, {}
+    for near in (200, 25):
+        solver = FastSolver(model, MpcSettings(horizon_steps=35, compile_c=False,
+                                               cold_start_horizon_steps=near))
+        sol = solver.solve(data, np.zeros((35, 4)), cold=True)
+        assert sol.success
+        costs[near] = sol.cost_total
+        knee_max[near] = np.degrees(np.max(sol.states[:, 2]))
+    assert knee_max[200] > 150.0          # the collapse (reproduces the failure)
+    assert knee_max[25] < 80.0            # the reference gait's knee stays below 70 deg
+    assert costs[25] < 0.2 * costs[200]
