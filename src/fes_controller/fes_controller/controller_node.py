@@ -74,6 +74,10 @@ def _int_range(lo, hi):
     return [IntegerRange(from_value=int(lo), to_value=int(hi), step=1)]
 
 
+# Longest horizon that tracked the real gait offline (35 x 20 ms; 50 x 20 ms did not), s.
+LONGEST_TESTED_HORIZON_S = 0.7
+
+
 def reference_window(msg, horizon_steps, step_s):
     """Resample a GaitReference preview onto the horizon grid t_0..t_N.
 
@@ -194,6 +198,12 @@ class ControllerNode(Node):
         self.get_logger().info(
             f"controller up: profile '{profile_name}', solver {settings.solver}, model "
             f'{settings.model}, horizon {settings.horizon_steps} x {settings.step_s} s')
+        if settings.horizon_steps * settings.step_s > LONGEST_TESTED_HORIZON_S + 1e-9:
+            self.get_logger().warning(
+                f'horizon {settings.horizon_steps * settings.step_s:.2f} s is longer than '
+                f'the longest that tracked in the tests ({LONGEST_TESTED_HORIZON_S} s); a 1 s '
+                'horizon let the knee collapse offline (src/fes_controller/README.md): check '
+                'it with the feasibility command first')
 
     def _on_params(self, params):
         for param in params:
