@@ -200,8 +200,7 @@ class PredictionModel:
         self.nx = int(nx)
         self.step_s = float(step_s)
         self.substeps = int(substeps)
-        # Commands in flight per muscle: ceil(delay / step) (validates the delays).
-        self.delay_steps = delay_steps(delay_s, step_s)
+        delay_steps(delay_s, step_s)  # validates the delays (4 finite values >= 0)
         delay = np.asarray(delay_s, dtype=float).reshape(-1)
         if delay.size == 1:
             delay = np.full(NU, float(delay[0]))
@@ -210,6 +209,7 @@ class PredictionModel:
         self.delay_split_substeps = delay_sub % self.substeps
         # The delay the prediction uses (rounded to the substep), s.
         self.delay_model_s = delay_sub * self.step_s / self.substeps
+        # Commands in flight per muscle (the past commands a prediction needs).
         self.delay_steps = np.where(self.delay_split_substeps > 0, self.delay_whole_steps + 1,
                                     self.delay_whole_steps)
         self.max_delay = max(1, int(self.delay_steps.max()))
