@@ -21,7 +21,7 @@ from fes_tools.run_data import load_run
 
 SHORT_GAIT_S = 1.6
 # Tracking bound for the able-bodied profile without model mismatch (degrees RMS). The offline
-# loop on the same model reaches 2.6 deg (hip) and 5.5 deg (knee) over the whole gait; the
+# loop on the same model reaches 1.9 deg (hip) and 4.2 deg (knee) over the whole gait; the
 # bound allows for the real-time jitter of separate processes on a loaded 2-core machine,
 # while a loop that does not close (or closes with a sign error) is far beyond it (> 40 deg).
 ABLE_BODIED_RMS_BOUND_DEG = 8.0
