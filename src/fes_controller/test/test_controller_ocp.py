@@ -128,71 +128,67 @@ def _linear_model(nx=4):
     return f, a_mat, b_mat, c_vec
 
 
-def _rk4_matrices(a_mat, b_mat, c_vec, h, substeps):
-    """Exact RK4 map of a linear ODE over one step: x+ = Ad x + Bd u + cd."""
-    hs = h / substeps
+def _substep_maps(a_mat, b_mat, c_vec, hs):
+    """Exact RK4 map of a linear ODE over one substep: x+ = phi x + gam (B u + c)."""
     m = hs * a_mat
     eye = np.eye(len(a_mat))
     phi = eye + m + m @ m / 2 + m @ m @ m / 6 + m @ m @ m @ m / 24
     gam = hs * (eye + m / 2 + m @ m / 6 + m @ m @ m / 24)
-    ad, bd, cd = eye, np.zeros_like(b_mat), np.zeros_like(c_vec)
-    for _ in range(substeps):
-        ad, bd, cd = phi @ ad, phi @ bd + gam @ b_mat, phi @ cd + gam @ c_vec
-    return ad, bd, cd
+    return phi, gam
 
 
+@pytest.mark.parametrize('delay_s', [(0.02, 0.02, 0.04, 0.04), (0.03, 0.01, 0.05, 0.03)],
+                         ids=['whole_steps', 'fractional'])
 @pytest.mark.parametrize('solver_cls', [FastSolver, IpoptSolver])
-def test_first_move_matches_unconstrained_qp_on_linear_model(solver_cls):
+def test_first_move_matches_unconstrained_qp_on_linear_model(solver_cls, delay_s):
     f, a_mat, b_mat, c_vec = _linear_model()
     n, h, sub, lam1, lam2 = 12, 0.02, 2, 0.5, 1e-3
-    delay_s = np.array([0.02, 0.02, 0.04, 0.04])
+    delay_s = np.array(delay_s)
     model = PredictionModel(f, 4, delay_s, h, sub, 'linear')
-    d = model.delay_steps
-    ad, bd, cd = _rk4_matrices(a_mat, b_mat, c_vec, h, sub)
-    # Reference = response to an interior excitation pattern, so the optimum is interior.
+    phi, gam = _substep_maps(a_mat, b_mat, c_vec, h / sub)
+    # Independent of the implementation's whole-step/substep split: the muscle receives, in
+    # substep j of step k, the command sent floor((k sub + j - delay / hs) / sub) steps in.
+    delay_sub = np.rint(delay_s / (h / sub)).astype(int)
     rng = np.random.default_rng(3)
-    u_true = 0.5 + 0.2 * np.sin(np.arange(n + 4)[:, None] * 0.5 + np.arange(4))
     past = rng.uniform(0.3, 0.7, (4, model.max_delay))
+
+    def simulate(u, x0, known, load):
+        x, out = np.array(x0, float), []
+        for k in range(n):
+            for j in range(sub):
+                cmd = (k * sub + j - delay_sub) // sub
+                e = np.array([u[cmd[i], i] if cmd[i] >= 0 else
+                              (past[i, model.max_delay + cmd[i]] if known else 0.0)
+                              for i in range(4)])
+                x = phi @ x + gam @ (b_mat @ e + (c_vec if load else 0.0))
+            out.append([x[0], x[2]])
+        return np.array(out)
+
+    # Reference = response to an interior excitation pattern, so the optimum is interior.
+    u_true = 0.5 + 0.2 * np.sin(np.arange(n + 4)[:, None] * 0.5 + np.arange(4))
     x0 = np.array([0.2, 0.0, 0.4, 0.0])
     settings = MpcSettings(horizon_steps=n, step_s=h, substeps=sub, lambda1=lam1,
                            lambda2=lam2, model='reduced', ipopt_tol=1e-12, compile_c=False)
-
-    def effective(u, k):  # noqa: E306
-        return np.array([past[i, model.max_delay - d[i] + k] if k < d[i] else u[k - d[i], i]
-                         for i in range(4)])
-
-    x, ref = x0, []
-    for k in range(n):
-        x = ad @ x + bd @ effective(u_true, k) + cd
-        ref.append([x[0], x[2]])
-    ref = np.array(ref) + 0.01
+    ref = simulate(u_true, x0, True, True) + 0.01
     data = ProblemData(x0=x0, past_excitation=past, w=np.zeros((n + 1, 8)), reference=ref,
                        angle_max_rad=(0.5, 1.0))
     # Batch least squares (independent of CasADi): y = Y0 + M u over the flat commands.
     nv = 4 * n
-    x, y0 = x0, []
-    for k in range(n):
-        x = ad @ x + bd @ effective(np.zeros((n, 4)), k) + cd
-        y0.append([x[0], x[2]])
-    y0 = np.array(y0)
+    y0 = simulate(np.zeros((n, 4)), x0, True, True)
     mat = np.zeros((n, 2, nv))
     for col in range(nv):
         u = np.zeros((n, 4))
         u.flat[col] = 1.0
-        x, resp = np.zeros(4), []
-        for k in range(n):
-            e = np.array([0.0 if k < d[i] else u[k - d[i], i] for i in range(4)])
-            x = ad @ x + bd @ e
-            resp.append([x[0], x[2]])
-        mat[:, :, col] = resp
+        mat[:, :, col] = simulate(u, np.zeros(4), False, False)
     wy = np.array([np.sqrt(lam1 * h) / 0.5, np.sqrt(h) / 1.0])
     rows = np.vstack([wy[0] * mat[:, 0, :], wy[1] * mat[:, 1, :],
                       np.sqrt(lam2 * h) * np.eye(nv)])
     rhs = np.concatenate([wy[0] * (ref[:, 0] - y0[:, 0]), wy[1] * (ref[:, 1] - y0[:, 1]),
                           np.zeros(nv)])
     u_star = np.linalg.lstsq(rows, rhs, rcond=None)[0].reshape(n, 4)
-    # Commands that act inside the horizon are interior: the bounds are inactive.
-    active = np.array([[k + d[i] < n for i in range(4)] for k in range(n)])
+    # Commands that act a whole step inside the horizon are interior: the bounds are inactive.
+    active = np.array([[k * sub + delay_sub[i] + sub <= n * sub for i in range(4)]
+                       for k in range(n)])
     assert np.all((u_star[active] > 0.01) & (u_star[active] < 0.99))
     sol = solver_cls(model, settings).solve(data, np.full((n, 4), 0.3))
     assert sol.success
