@@ -30,10 +30,10 @@ class _Capture:
         self.inner = inner
         self.problems = []
 
-    def solve(self, data, u_guess, x_guess=None, cold=False):
+    def solve(self, data, u_guess, x_guess=None, cold=False, previous_cost=None):
         self.problems.append((data, np.array(u_guess), None if x_guess is None
                               else np.array(x_guess), cold))
-        return self.inner.solve(data, u_guess, x_guess, cold)
+        return self.inner.solve(data, u_guess, x_guess, cold, previous_cost)
 
 
 def _percentiles_ms(times_s):

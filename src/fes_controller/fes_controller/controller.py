@@ -49,7 +49,8 @@ class MpcController:
         Horizon, step, weights, model kind, solver and failure policy.
     solver : object, optional
         Replaces the solver built from ``settings`` (anything with
-        ``solve(data, u_guess, x_guess, cold) -> SolveResult``; used to inject failures).
+        ``solve(data, u_guess, x_guess, cold, previous_cost) -> SolveResult``; used to inject
+        failures).
     """
 
     def __init__(self, leg_model, settings=None, solver=None):
@@ -82,6 +83,8 @@ class MpcController:
             self.activation_state[0::2] = np.clip(np.asarray(activation, float), 0.0, 1.0)
         self.consecutive_failures = 0
         self.cold = True
+        # Eq. 8 cost of the plan the warm start is shifted from (None: no such plan).
+        self.previous_cost = None
 
     def model_state(self, x_mech):
         """Return the prediction's initial state: measured mechanics (+ estimated activations)."""
@@ -138,7 +141,8 @@ class MpcController:
         start = time.perf_counter()
         result = None
         try:
-            result = self.solver.solve(data, self.plan, self.x_plan, cold=self.cold)
+            result = self.solver.solve(data, self.plan, self.x_plan, cold=self.cold,
+                                       previous_cost=self.previous_cost)
             ok = bool(result.success) and np.all(np.isfinite(result.excitation))
             text = result.return_status
         except Exception as exc:  # noqa: B902 - a failing solve is a status, never a crash
@@ -154,17 +158,20 @@ class MpcController:
             command = plan[0].copy()
             status = STATUS_OK
             self.x_plan = shift(result.states) if result.states.size else None
+            self.previous_cost = result.cost_total
         else:
             self.consecutive_failures += 1
             if self.consecutive_failures >= s.max_consecutive_failures:
                 plan = np.zeros_like(self.plan)
                 self.cold = True
+                self.previous_cost = None
                 command = np.zeros(NU)
                 status = STATUS_SOLVER_FAILED_ZERO
                 text = (f'{self.consecutive_failures} consecutive solver failures: commanding '
                         f'zero excitation ({text})')
             else:
                 plan = self.plan
+                self.previous_cost = None
                 command = np.clip(plan[0], 0.0, 1.0)
                 status = STATUS_SOLVER_FAILED_REUSED
                 text = f'solver failed, reusing the shifted previous plan ({text})'
@@ -205,6 +212,7 @@ class MpcController:
         self.plan = np.clip(result.excitation, 0.0, 1.0)
         self.x_plan = result.states if result.states.size else None
         self.cold = False
+        self.previous_cost = result.cost_total
         return result
 
     def elapse(self, n_steps, x_mech, w0, w1):
@@ -254,5 +262,6 @@ class MpcController:
         self.plan = shift(np.zeros_like(self.plan))
         self.x_plan = None
         self.cold = True
+        self.previous_cost = None
         return ControlStep(excitation=command, status=status, status_text=text,
                            consecutive_failures=self.consecutive_failures)

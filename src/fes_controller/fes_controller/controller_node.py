@@ -74,8 +74,8 @@ def _int_range(lo, hi):
     return [IntegerRange(from_value=int(lo), to_value=int(hi), step=1)]
 
 
-# Longest horizon that tracked the real gait offline (35 x 20 ms; 50 x 20 ms did not), s.
-LONGEST_TESTED_HORIZON_S = 0.7
+# Longest horizon that tracked the real gait offline in the tests (50 x 20 ms), s.
+LONGEST_TESTED_HORIZON_S = 1.0
 
 
 def reference_window(msg, horizon_steps, step_s):
@@ -201,9 +201,9 @@ class ControllerNode(Node):
         if settings.horizon_steps * settings.step_s > LONGEST_TESTED_HORIZON_S + 1e-9:
             self.get_logger().warning(
                 f'horizon {settings.horizon_steps * settings.step_s:.2f} s is longer than '
-                f'the longest that tracked in the tests ({LONGEST_TESTED_HORIZON_S} s); a 1 s '
-                'horizon let the knee collapse offline (src/fes_controller/README.md): check '
-                'it with the feasibility command first')
+                f'the longest that tracked in the tests ({LONGEST_TESTED_HORIZON_S} s); '
+                'without tail recovery a 1 s horizon let the knee collapse offline '
+                '(src/fes_controller/README.md): check it with the feasibility command first')
 
     def _on_params(self, params):
         for param in params:

@@ -67,14 +67,14 @@ def closed_loop_problems(model_kind, times_s=(0.5, 1.1, 1.7)):
         def __init__(self, inner):
             self.inner = inner
 
-        def solve(self, data, u_guess, x_guess=None, cold=False):
+        def solve(self, data, u_guess, x_guess=None, cold=False, previous_cost=None):
             t = round(len(problems_all) * 0.02, 6)
             problems_all.append(data)
             if any(abs(t - s) < 1e-9 for s in times_s):
                 problems.append((data, np.array(u_guess)))
                 if model_kind == 'reduced':
                     problems[-1] = (replace(data, x0=data.x0[:4]), problems[-1][1])
-            return self.inner.solve(data, u_guess, x_guess, cold)
+            return self.inner.solve(data, u_guess, x_guess, cold, previous_cost)
 
     problems_all = []
     ctrl.solver = Capture(ctrl.solver)
@@ -298,3 +298,24 @@ def test_cold_start_of_a_long_horizon_tracks_the_near_term_first(able_model):
     assert knee_max[200] > 150.0          # the collapse (reproduces the failure)
     assert knee_max[25] < 80.0            # the reference gait's knee stays below 70 deg
     assert costs[25] < 0.2 * costs[200]
+
+
+def test_tail_recovery_keeps_a_one_second_horizon_tracking(able_model):
+    # With 50 steps (1 s) the end of the shifted plan falls into a plan that lets the knee
+    # collapse (predicted cost 0.02 -> 0.97 at 0.2 s) and one Gauss-Newton step per sample
+    # does not get it out: the knee then collapses at about 1 s. The tail recovery
+    # re-converges the plan when the warm start's cost jumps.
+    from fes_controller.controller import MpcController
+    from fes_controller.offline import run_closed_loop
+    from fes_tools.gait_data import load_reference_gait
+    gait = load_reference_gait()
+    rms_knee, recoveries = {}, {}
+    for recovery in (False, True):
+        ctrl = MpcController(able_model, MpcSettings(horizon_steps=50, compile_c=False,
+                                                     tail_recovery=recovery))
+        run = run_closed_loop(able_model.profile, None, gait, duration_s=1.3, controller=ctrl)
+        rms_knee[recovery] = run['metrics']['rms_knee_deg']
+        recoveries[recovery] = ctrl.solver.tail_recoveries
+    assert recoveries[False] == 0 and recoveries[True] >= 1
+    assert rms_knee[False] > 30.0
+    assert rms_knee[True] < 8.0

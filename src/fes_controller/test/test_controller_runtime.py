@@ -20,14 +20,14 @@ class FailingSolver:
         self.mode = mode
         self.calls = 0
 
-    def solve(self, data, u_guess, x_guess=None, cold=False):
+    def solve(self, data, u_guess, x_guess=None, cold=False, previous_cost=None):
         self.calls += 1
         if self.calls in self.fail_calls:
             if self.mode == 'raise':
                 raise RuntimeError('injected solver crash')
             return SolveResult(False, 'injected failure', 1, 0.0,
                                np.full_like(u_guess, np.nan), np.zeros((0, 0)))
-        return self.inner.solve(data, u_guess, x_guess, cold)
+        return self.inner.solve(data, u_guess, x_guess, cold, previous_cost)
 
 
 def _inputs(n, k):
