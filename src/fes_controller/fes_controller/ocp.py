@@ -609,6 +609,8 @@ class FastSolver:
                     + TAIL_RECOVERY_MARGIN):
                 schedule, first, recovered = self._recovery_schedule(), None, True
                 self.tail_recoveries += 1
+                # Reported as the solver's return status (diagnostics), with the iterations.
+                status = 'SOLVER_RET_SUCCESS (tail recovery)'
         for weight, n_iter in schedule:
             for _ in range(int(n_iter)):
                 if first is not None:

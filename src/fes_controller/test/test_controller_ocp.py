@@ -315,7 +315,12 @@ def test_tail_recovery_keeps_a_one_second_horizon_tracking(able_model):
                                                      tail_recovery=recovery))
         run = run_closed_loop(able_model.profile, None, gait, duration_s=1.3, controller=ctrl)
         rms_knee[recovery] = run['metrics']['rms_knee_deg']
+        if recovery:
+            # A previous cost below any warm start's forces a recovery: it is reported.
+            recovered_status = ctrl.solver.solve(ctrl.last_problem, ctrl.plan,
+                                                 previous_cost=-1.0).return_status
         recoveries[recovery] = ctrl.solver.tail_recoveries
     assert recoveries[False] == 0 and recoveries[True] >= 1
+    assert 'tail recovery' in recovered_status
     assert rms_knee[False] > 30.0
     assert rms_knee[True] < 8.0
