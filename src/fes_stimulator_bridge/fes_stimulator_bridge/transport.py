@@ -330,7 +330,7 @@ class HostTransport(Transport):
     - ``_stop_needed_on_close()``: whether :meth:`close` must send a stop;
     - optional ``_on_close()`` (after the threads stopped, before the link closes).
 
-    Shared for the protocols' acknowledgements: :meth:`_ack_arrived_by` tells an ack that the
+    Shared for the protocols' acknowledgements: :meth:`_wait_for_ack` tells an ack that the
     device sent in time but a loaded host parsed late from one that did not come.
 
     Parameters
@@ -408,15 +408,19 @@ class HostTransport(Transport):
             self._reader_pass_s = started_s
             self._reader_cond.notify_all()
 
-    def _ack_arrived_by(self, event: threading.Event, deadline_s: float) -> bool:
-        """Tell whether an ack missing at ``deadline_s`` had in fact arrived by then.
+    def _wait_for_ack(self, event: threading.Event) -> bool:
+        """Wait ``ack_timeout_s`` for ``event`` (set by the reader on the ack); True if it came.
 
         The ack time-out measures the device, not this process: on a loaded host the reader
         thread may not have run for a while, leaving the ack unparsed in the driver's buffer.
-        Wait (at most ``READER_GRACE_S``) until the reader has completed a pass that started
-        reading at or after the deadline; an ack that is still missing then did not arrive in
-        time. A reader that does not complete such a pass within the grace is a fault too.
+        An ack missing at the deadline is waited for (at most ``READER_GRACE_S``) until the
+        reader has completed a pass that started reading at or after the deadline; an ack
+        still missing then did not arrive in time. A reader that does not complete such a pass
+        within the grace is a missing ack too. False also when a fault latched meanwhile.
         """
+        deadline_s = time.monotonic() + self.ack_timeout_s
+        if event.wait(self.ack_timeout_s):
+            return True
         with self._reader_cond:
             self._reader_cond.wait_for(
                 lambda: (self._reader_pass_s >= deadline_s or event.is_set()
@@ -579,9 +583,7 @@ class ScienceMode2Transport(HostTransport):
             self._acks.pop(pn, None)
             try:
                 self._write(command, data)
-                deadline = time.monotonic() + self.ack_timeout_s
-                if (not event.wait(self.ack_timeout_s)
-                        and not self._ack_arrived_by(event, deadline)):
+                if not self._wait_for_ack(event):
                     self._set_fault(safety.FAULT_NO_ACK,
                                     f'no {sm2.COMMAND_NAMES[sm2.ACK_OF[command]]} for packet '
                                     f'{pn} within {self.ack_timeout_s * 1e3:.0f} ms; '

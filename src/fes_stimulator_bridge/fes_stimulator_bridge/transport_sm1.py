@@ -214,11 +214,9 @@ class ScienceMode1Transport(HostTransport):
                 except OSError as exc:
                     self._device_lost(exc)
                     raise self._fault
-                deadline = time.monotonic() + self.ack_timeout_s
                 # An ack the device sent in time but the (loaded) host parsed late is not
-                # missing: HostTransport._ack_arrived_by, as for ScienceMode2.
-                if (not self._ack_event.wait(self.ack_timeout_s)
-                        and not self._ack_arrived_by(self._ack_event, deadline)):
+                # missing (HostTransport._wait_for_ack, as for ScienceMode2).
+                if not self._wait_for_ack(self._ack_event):
                     self._set_fault(safety.FAULT_NO_ACK,
                                     f'no acknowledgement of {name} within '
                                     f'{self.ack_timeout_s * 1e3:.0f} ms; stop sent, check the '
