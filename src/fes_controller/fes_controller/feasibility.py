@@ -85,7 +85,7 @@ def _summary(run, whole, args, gait):
         'settings': {'solver': args.solver, 'lambda1': args.lambda1, 'lambda2': args.lambda2,
                      'horizon_steps': args.horizon_steps,
                      'command_latency_s': args.command_latency},
-        'metrics': {k: v for k, v in m.items()},
+        'metrics': dict(m),
         'verdict': run['verdict'],
         'max_excitation': {name: float(np.max(run['excitation'][:, i]))
                            for i, name in enumerate(MUSCLE_NAMES)},

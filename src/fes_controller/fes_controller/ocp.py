@@ -20,7 +20,8 @@ Two solvers of the same problem:
 - ``'fast'``: real-time iteration. One Gauss-Newton SQP step per sample on the single-shooting
   (condensed) problem: a C function compiled with gcc builds the dense QP (Hessian ``J^T J`` and
   gradient ``J^T r`` of the least-squares residuals ``r``) and the box-constrained QP is solved by
-  DAQP (dual active set, warm structure of a small dense QP).
+  a warm-started primal-dual active set method (:mod:`fes_controller.boxqp`; DAQP as the
+  fallback).
 - ``'ipopt'``: multiple shooting NLP with the exact Hessian solved by IPOPT to convergence.
 
 Both are built once and warm-started by shifting the previous solution.
