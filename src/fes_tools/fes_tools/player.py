@@ -339,27 +339,51 @@ def split_ros_args(argv):
     return argv[1:], argv[:1]
 
 
-def _run(make_node, argv, label):
-    """Shared main: init without rclpy's SIGINT handler, play, clean shutdown, exit code."""
+class StopRequest:
+    """SIGINT/SIGTERM handler that only records the request (``signal``: its number or None)."""
+
+    def __init__(self):
+        self.signal = None
+
+    def __call__(self, signum, _frame):
+        """Record the signal (the signal handler)."""
+        self.signal = signum
+
+    @property
+    def requested(self):
+        """True once SIGINT or SIGTERM arrived."""
+        return self.signal is not None
+
+
+def init_with_stop_request(ros_args):
+    """Initialise rclpy without its SIGINT handler; SIGINT/SIGTERM set the returned request.
+
+    The program's own loop then ends cleanly (a bag closed, a stop sent) instead of rclpy
+    shutting the context down under it.
+    """
     import signal
 
     import rclpy
-    from rclpy.executors import ExternalShutdownException
     from rclpy.signals import SignalHandlerOptions
 
-    stop = {'flag': False}
+    rclpy.init(args=ros_args, signal_handler_options=SignalHandlerOptions.NO)
+    stop = StopRequest()
+    signal.signal(signal.SIGINT, stop)
+    signal.signal(signal.SIGTERM, stop)
+    return stop
 
-    def on_signal(_signum, _frame):
-        stop['flag'] = True
 
-    rclpy.init(args=split_ros_args(argv)[1], signal_handler_options=SignalHandlerOptions.NO)
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
+def _run(make_node, argv, label):
+    """Shared main: init without rclpy's SIGINT handler, play, clean shutdown, exit code."""
+    import rclpy
+    from rclpy.executors import ExternalShutdownException
+
+    stop = init_with_stop_request(split_ros_args(argv)[1])
     node = None
     code = 0
     try:
         node = make_node()
-        count = node.play(should_stop=lambda: stop['flag'] or not rclpy.ok())
+        count = node.play(should_stop=lambda: stop.requested or not rclpy.ok())
         summary = node.stats.summary_ms()
         print(f'{label}: published {count} messages; timing p50 {summary["p50_ms"]:.3f} ms, '
               f'p99 {summary["p99_ms"]:.3f} ms', flush=True)

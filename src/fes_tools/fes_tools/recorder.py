@@ -251,8 +251,7 @@ def main(args=None):
     import rclpy
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
     from rclpy.parameter import Parameter
-    from rclpy.signals import SignalHandlerOptions
-    from fes_tools.player import split_ros_args
+    from fes_tools.player import init_with_stop_request, split_ros_args
 
     argv = sys.argv if args is None else args
     cli_argv, ros_argv = split_ros_args(argv)
@@ -269,14 +268,7 @@ def main(args=None):
     if cli.flush_period is not None:
         overrides.append(Parameter('flush_period_s', value=cli.flush_period))
 
-    stop = {'signal': None}
-
-    def on_signal(signum, _frame):
-        stop['signal'] = signum
-
-    rclpy.init(args=ros_argv, signal_handler_options=SignalHandlerOptions.NO)
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
+    stop = init_with_stop_request(ros_argv)
     node = None
     code = 0
     try:
@@ -284,7 +276,7 @@ def main(args=None):
         executor = SingleThreadedExecutor()
         executor.add_node(node)
         print(f'recorder: recording to {node.output}', flush=True)
-        while stop['signal'] is None and rclpy.ok():
+        while not stop.requested and rclpy.ok():
             executor.spin_once(timeout_sec=0.05)
         drain(executor, node)
     except BagError as err:
