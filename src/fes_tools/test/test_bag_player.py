@@ -1,7 +1,6 @@
 """Player tests: pure schedule logic, the real rosbag2 bag across processes, gait preview."""
 
 import os
-import random
 import shutil
 import subprocess
 import time
@@ -20,12 +19,8 @@ from fes_tools.testing import child_env, executable_path, wait_until
 TALKER = Path('/work/shared/reference/rosbag2_talker')
 
 
-@pytest.fixture(scope='module', autouse=True)
-def ros_domain():
-    os.environ['ROS_DOMAIN_ID'] = str(random.randint(1, 100))
-    rclpy.init()
-    yield
-    rclpy.try_shutdown()
+# Private ROS domain and rclpy for the whole module (conftest.py).
+pytestmark = pytest.mark.usefixtures('ros_domain')
 
 
 def _string_cdr(text):

@@ -1,6 +1,5 @@
 """Recorder tests: record in a child process, read back with two independent readers, kill it."""
 
-import os
 import random
 import signal
 import subprocess
@@ -20,12 +19,8 @@ DEEP_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5000,
                       durability=DurabilityPolicy.VOLATILE)
 
 
-@pytest.fixture(scope='module', autouse=True)
-def ros_domain():
-    os.environ['ROS_DOMAIN_ID'] = str(random.randint(1, 100))
-    rclpy.init()
-    yield
-    rclpy.try_shutdown()
+# Private ROS domain and rclpy for the whole module (conftest.py).
+pytestmark = pytest.mark.usefixtures('ros_domain')
 
 
 @pytest.fixture
