@@ -49,6 +49,20 @@ class FakeClock:
         return self.t
 
 
+def _play_to_end(proc, node, timeout_s, all_received):
+    """Spin ``node`` until the player process ends and ``all_received()``; return its output.
+
+    The process is killed if it has not ended by then.
+    """
+    try:
+        wait_until(lambda: proc.poll() is not None, timeout_s, node)
+        wait_until(all_received, 2.0, node)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    return proc.communicate()[0]
+
+
 def test_schedule_rate_offset_topics_remap(tmp_path):
     reader = _small_bag(tmp_path / 'b')
     sched = PlaySchedule(reader, rate=2.0)
@@ -107,12 +121,8 @@ def test_player_plays_real_rosbag2_bag_to_another_process():
          '--remap', '/topic:=/chatter', '--rate', '4', '--wait-for-subscribers', '15'],
         env=child_env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
-        wait_until(lambda: proc.poll() is not None, 30.0, node)
-        wait_until(lambda: len(received) >= len(expected), 2.0, node)
+        output = _play_to_end(proc, node, 30.0, lambda: len(received) >= len(expected))
     finally:
-        if proc.poll() is None:
-            proc.kill()
-        output = proc.communicate()[0]
         node.destroy_node()
     assert proc.returncode == 0, output
     assert [d for _t, d in received] == [f'Hello, world! {i}' for i in range(10)]
@@ -196,12 +206,8 @@ def test_gait_player_publishes_preview_once_and_exits():
          '-p', 'wait_for_subscribers_s:=15.0', '-p', 'preview_horizon_s:=0.3'],
         env=child_env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
-        wait_until(lambda: proc.poll() is not None, 40.0, node)
-        wait_until(lambda: len(got) >= len(traj.time_s), 2.0, node)
+        output = _play_to_end(proc, node, 40.0, lambda: len(got) >= len(traj.time_s))
     finally:
-        if proc.poll() is None:
-            proc.kill()
-        output = proc.communicate()[0]
         node.destroy_node()
     assert proc.returncode == 0, output
     # keep-last-1 QoS may drop a message under load; nearly all arrive, in order
