@@ -533,17 +533,28 @@ class FastSolver:
         # Keep the buffer object alive with its evaluator.
         return lambda: (evaluate(), buffer)[0]
 
-    def _load(self, uv, data, with_reference):
-        """Copy the commands and the problem data into the bound input buffers."""
-        self._u_buf[:] = np.asarray(uv, float).ravel()
+    def _load_problem(self, data):
+        """Copy the problem data (not the commands) into the bound input buffers."""
+        s = self.settings
         self._x0_buf[:] = np.asarray(data.x0, float).ravel()
         self._past_buf[:] = np.asarray(data.past_excitation, float).ravel(order='F')
         self._w_buf[:] = np.asarray(data.w, float).ravel()
-        if with_reference:
-            s = self.settings
-            self._ref_buf[:] = np.asarray(data.reference, float).ravel()
-            self._norm_buf[:] = np.asarray(data.angle_max_rad, float).ravel()
-            self._lam_buf[:] = (s.lambda1, s.lambda2)
+        self._ref_buf[:] = np.asarray(data.reference, float).ravel()
+        self._norm_buf[:] = np.asarray(data.angle_max_rad, float).ravel()
+        self._lam_buf[:] = (s.lambda1, s.lambda2)
+
+    def _qp(self, uv, step_weight=None):
+        """QP (H, g, cost) at ``uv`` for the loaded problem (copies of the bound buffers)."""
+        self._u_buf[:] = np.asarray(uv, float).ravel()
+        self._weight_buf[:] = 1.0 if step_weight is None else step_weight
+        self._qp_eval()
+        return self._hess_buf.copy(), self._grad_buf.copy(), float(self._cost_buf[0])
+
+    def _roll(self, uv):
+        """Predicted states (N + 1, nx) under ``uv`` for the loaded problem (a copy)."""
+        self._u_buf[:] = np.asarray(uv, float).ravel()
+        self._roll_eval()
+        return self._roll_buf.copy()
 
     def qp_matrices(self, uv, data, step_weight=None):
         """Condensed Gauss-Newton QP (H, g, cost) at the commands ``uv`` (flat, step-major).
@@ -551,10 +562,8 @@ class FastSolver:
         ``step_weight`` (N,) weights the tracking residuals per step (default all 1). The
         returned arrays are copies (the bound buffers are reused by the next call).
         """
-        self._weight_buf[:] = 1.0 if step_weight is None else step_weight
-        self._load(uv, data, with_reference=True)
-        self._qp_eval()
-        return self._hess_buf.copy(), self._grad_buf.copy(), float(self._cost_buf[0])
+        self._load_problem(data)
+        return self._qp(uv, step_weight)
 
     def _schedule(self, cold):
         """Yield (tracking weight per step or None, iterations) of one solve.
@@ -600,12 +609,13 @@ class FastSolver:
         status = 'SOLVER_RET_SUCCESS'
         iterations = 0
         xs = None
+        self._load_problem(data)  # once: the iterations below change only the commands
         schedule = self._schedule(cold)
         first = None
         recovered = False
         if not cold and self.settings.tail_recovery and previous_cost is not None:
             # The warm start's QP is the first iteration's anyway: its cost decides.
-            first = self.qp_matrices(uv, data)
+            first = self._qp(uv)
             if (np.isfinite(first[2]) and first[2] > TAIL_RECOVERY_FACTOR * previous_cost
                     + TAIL_RECOVERY_MARGIN):
                 schedule, first, recovered = self._recovery_schedule(), None, True
@@ -617,7 +627,7 @@ class FastSolver:
                 if first is not None:
                     (hess, grad, cost0), first = first, None
                 else:
-                    hess, grad, cost0 = self.qp_matrices(uv, data, weight)
+                    hess, grad, cost0 = self._qp(uv, weight)
                 iterations += 1
                 guess = np.where(uv <= 1e-9, LOWER, np.where(uv >= 1.0 - 1e-9, UPPER, FREE))
                 step, ok, _, _ = solve_box_qp(hess, grad, -uv, 1.0 - uv, guess)
@@ -639,7 +649,7 @@ class FastSolver:
                 alpha = 1.0
                 for _ in range(4):
                     cand = np.clip(uv + alpha * step, 0.0, 1.0)
-                    xs_c = self.rollout(cand, data)
+                    xs_c = self._roll(cand)
                     terms = self._terms(xs_c, cand, data, weight)
                     cost_c = float(sum(r @ r for r in terms))
                     if np.isfinite(cost_c) and cost_c <= cost0:
@@ -653,7 +663,7 @@ class FastSolver:
             if not success:
                 break
         if xs is None:
-            xs = self.rollout(uv, data)
+            xs = self._roll(uv)
         r_hip, r_knee, r_u = self._terms(xs, uv, data)
         if not np.all(np.isfinite(xs)):
             success, status = False, 'non-finite prediction'
@@ -674,9 +684,8 @@ class FastSolver:
 
     def rollout(self, uv, data):
         """Predicted states (N + 1, nx) under the commands ``uv``."""
-        self._load(uv, data, with_reference=False)
-        self._roll_eval()
-        return self._roll_buf.copy()
+        self._load_problem(data)
+        return self._roll(uv)
 
 
 class IpoptSolver:
