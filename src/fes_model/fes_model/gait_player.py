@@ -30,6 +30,12 @@ from rclpy.node import Node
 from fes_model.gait_reference import (cycle_window, load_reference_gait, PREVIEW_FIELDS,
                                       preview_window)
 
+#: The player sleeps until each sample's time without the bag player's final busy wait: its
+#: stamps are the scheduled instants (consumers interpolate the preview at their own), so
+#: sub-millisecond timing buys nothing, while a 2 ms spin before every 10 ms sample took a
+#: fifth of a core from the real-time loop (the player runs at its priority) on 2 cores, s.
+SPIN_S = 0.0
+
 
 class GaitPlayerNode(Node):
     """Publish the gait reference with its preview window at the trajectory's rate.
@@ -164,7 +170,7 @@ class GaitPlayerNode(Node):
             for ts in t:
                 target = start + (ts - t0) / self.rate
                 msg = self.build(ts)
-                wait_until(target)
+                wait_until(target, spin_s=SPIN_S)
                 if should_stop():
                     return count
                 stamp_ns = clock_start_ns + int(round((target - start) * 1e9))

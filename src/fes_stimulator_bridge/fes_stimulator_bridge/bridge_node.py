@@ -46,8 +46,11 @@ from fes_stimulator_bridge import (core, param_files, safety, sciencemode1, tran
 
 NODE_NAME = 'stimulator_bridge'
 
-#: How often the publishers of the command topic are checked while nothing arrives, s.
+#: How often the publishers of the command topics are checked (graph query, on the tick), s.
 SOURCE_CHECK_PERIOD_S = 0.05
+#: A command is taken without a graph query while the last check that found only the source is
+#: at most this old and the topics' publisher counts are what it saw, s.
+SOURCE_VERIFIED_MAX_AGE_S = 2.0 * SOURCE_CHECK_PERIOD_S
 
 _KINDS = {Parameter.Type.BOOL: 'bool', Parameter.Type.INTEGER: 'integer',
           Parameter.Type.DOUBLE: 'double', Parameter.Type.STRING: 'string',
@@ -158,6 +161,10 @@ class StimulatorBridgeNode(Node):
         self._last_source_check_s = 0.0
         # Endpoint ids of the command source's publishers, once identified by node name.
         self._source_gids = set()
+        # Publisher counts (excitations, plans) of the last graph check that found only the
+        # source, and when it ran (time.monotonic, s): the hot path's cheap check.
+        self._source_verified_counts = None
+        self._source_verified_s = 0.0
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.pub_delivered = self.create_publisher(StimulationCommand,
                                                    topics.STIMULATION_DELIVERED,
@@ -166,10 +173,11 @@ class StimulatorBridgeNode(Node):
                                                 qos.STATUS_QOS)
         self.pub_frames = self.create_publisher(StimulatorFrame, topics.STIMULATOR_FRAMES,
                                                 qos.LOG_QOS)
-        self.create_subscription(MuscleExcitation, topics.EXCITATION, self._on_excitation,
-                                 qos.COMMAND_QOS)
-        self.create_subscription(ExcitationPlan, topics.EXCITATION_PLAN, self._on_plan,
-                                 qos.COMMAND_QOS)
+        self._command_subs = (
+            self.create_subscription(MuscleExcitation, topics.EXCITATION, self._on_excitation,
+                                     qos.COMMAND_QOS),
+            self.create_subscription(ExcitationPlan, topics.EXCITATION_PLAN, self._on_plan,
+                                     qos.COMMAND_QOS))
         self.create_subscription(Bool, topics.EMERGENCY_STOP, self._on_estop_topic,
                                  qos.COMMAND_QOS)
         self.create_service(Trigger, topics.EMERGENCY_STOP_SERVICE, self._on_estop_service)
@@ -427,9 +435,10 @@ class StimulatorBridgeNode(Node):
         ``identified`` is False while a publisher's node is not yet known (DDS announces node
         names after the endpoints); commands are then not taken.
         """
-        problems, identified = [], True
+        problems, identified, counts = [], True, []
         for topic in (topics.EXCITATION, topics.EXCITATION_PLAN):
             infos = self.get_publishers_info_by_topic(topic)
+            counts.append(len(infos))
             foreign, names = [], []
             for info in infos:
                 gid = tuple(info.endpoint_gid)
@@ -452,9 +461,34 @@ class StimulatorBridgeNode(Node):
                 problems.append(f'{topic} published by node {foreign[0]}, not by the configured '
                                 f'command_source_node {self._source_name()!r}')
         if problems:
+            self._source_verified_counts = None
             return (f'{"; ".join(problems)}: only {self._source_name()!r} may command the '
                     f'stimulator; stop the others, then call the reset service', True)
+        if identified:
+            self._source_verified_counts = tuple(counts)
+            self._source_verified_s = time.monotonic()
+        else:
+            self._source_verified_counts = None
         return None, identified
+
+    def _command_refused(self):
+        """Return why a command is not taken now (None: taken), cheaply on the hot path.
+
+        The graph query of :meth:`_check_source` (two ``get_publishers_info_by_topic``, 0.3 ms
+        each on a loaded 2-core machine, the larger part of the bridge's time per command)
+        runs on the tick every :data:`SOURCE_CHECK_PERIOD_S`; a command runs it too unless
+        the last check found only the source at most :data:`SOURCE_VERIFIED_MAX_AGE_S` ago
+        and the command topics' publisher counts are still what that check saw. So a second
+        publisher is found on the first command after DDS matched it, as before; a source
+        replaced by another node in between two checks (same count) is found by the next
+        check, within :data:`SOURCE_CHECK_PERIOD_S` (every limit applies meanwhile).
+        """
+        verified = self._source_verified_counts
+        if (verified is not None
+                and time.monotonic() - self._source_verified_s <= SOURCE_VERIFIED_MAX_AGE_S
+                and tuple(sub.get_publisher_count() for sub in self._command_subs) == verified):
+            return None
+        return self._check_source()
 
     def _check_source(self):
         """Latch a fault (and stop) when another node publishes excitations.
@@ -486,7 +520,7 @@ class StimulatorBridgeNode(Node):
     def _on_excitation(self, msg):
         if self.core is None:
             return
-        refused = self._check_source()
+        refused = self._command_refused()
         if refused:
             self.core.commands_received += 1
             self.core.commands_rejected += 1
@@ -504,7 +538,7 @@ class StimulatorBridgeNode(Node):
             self._publish_status(force=True)
 
     def _on_plan(self, msg):
-        if self.core is None or self._check_source():
+        if self.core is None or self._command_refused():
             return
         refused = self.core.offer_plan(_stamp_ns(msg.header.stamp), msg.step_s, msg.num_steps,
                                        msg.excitation)

@@ -112,3 +112,66 @@ def test_signal_sends_stop_before_exit(tmp_path, sig, serial_protocol, peer, exe
         if proc.poll() is None:
             proc.kill()
         emu.stop()
+
+
+def test_commands_skip_the_graph_query_only_while_the_source_is_verified(
+        make_bridge, peer, executor, spin_until):
+    """The source check is cheap per command; any change of the publishers queries the graph.
+
+    A command from the verified source takes no ``get_publishers_info_by_topic`` (0.3 ms each
+    under load, the larger part of the bridge's time per command); a second publisher, or a
+    verification older than ``SOURCE_VERIFIED_MAX_AGE_S``, makes the next command query it,
+    and the second publisher latches the command-source fault at that command.
+    """
+    import rclpy
+    from fes_common import qos
+    from fes_msgs.msg import MuscleExcitation
+    from fes_stimulator_bridge import bridge_node, safety
+
+    node = make_bridge()
+    executor.add_node(node)
+    assert node.trigger_configure() == TransitionCallbackReturn.SUCCESS
+    assert node.trigger_activate() == TransitionCallbackReturn.SUCCESS
+    device = node.core.transport.link.device
+    assert spin_until(executor, lambda: peer.pub.get_subscription_count() > 0)
+
+    def stimulating():
+        peer.send([0.5] * 4)
+        return device.stimulating
+    assert spin_until(executor, stimulating)
+    queries = []
+    real_query = node.get_publishers_info_by_topic
+
+    def counted(topic, *args, **kwargs):
+        queries.append(topic)
+        return real_query(topic, *args, **kwargs)
+    node.get_publishers_info_by_topic = counted
+    node._tick_timer.cancel()                    # only the commands query now
+    node._check_source()                         # verified now
+    queries.clear()
+    received = node.core.commands_received
+    for _ in range(5):
+        peer.send([0.5] * 4)
+        spin_until(executor, lambda: node.core.commands_received > received, 1.0)
+        received = node.core.commands_received
+    assert queries == [] and node.core.commands_received >= received
+    # An old verification: the next command queries the graph again (and verifies anew).
+    node._source_verified_s -= 2.0 * bridge_node.SOURCE_VERIFIED_MAX_AGE_S
+    peer.send([0.5] * 4)
+    assert spin_until(executor, lambda: len(queries) >= 2, 2.0), queries
+    queries.clear()
+    # A second publisher: the first command after DDS matched it queries and latches.
+    intruder = rclpy.create_node('second_commander')
+    pub = intruder.create_publisher(MuscleExcitation, topics.EXCITATION, qos.COMMAND_QOS)
+    try:
+        def faulted():
+            peer.send([0.5] * 4)
+            return node.core.gate.latched_fault
+        assert spin_until(executor, faulted, 5.0), node.core.status()
+        assert queries, 'the fault was latched without a graph query'
+        assert node.core.gate.fault == safety.FAULT_COMMAND_SOURCE, node.core.gate.fault_reason
+        assert '2 publishers on' in node.core.gate.fault_reason, node.core.gate.fault_reason
+        assert spin_until(executor, lambda: not device.stimulating, 1.0)
+    finally:
+        intruder.destroy_publisher(pub)
+        intruder.destroy_node()
