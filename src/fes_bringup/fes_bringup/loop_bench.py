@@ -2,14 +2,24 @@
 
 Starts plant, stimulator bridge (mock device), controller and the gait player (looping) as
 separate processes and measures, for every delivered stimulation command, the time from the
-leg state the controller solved on arriving at a subscriber in another process (this one,
-standing in for the plant) to the command being delivered there: the controller stamps its
+leg state the controller solved on to the command being delivered: the controller stamps its
 excitation with the leg state's stamp and the bridge stamps the delivered command with the
-excitation's stamp, so the stamp names the leg state, and this process's receive times of the
-two give the whole path plant -> controller -> bridge -> plant. (Leg-state stamps are the
-simulated instant, not the wall clock, so the stamp itself is not subtracted.) The controller
-steps on the first leg state of each 20 ms control instant, so the figure is what such a leg
-state costs until stimulation reflects it.
+excitation's stamp, so the stamp names the leg state. (Leg-state stamps are the simulated
+instant, not the wall clock, so the stamp itself is not subtracted.) The controller steps on
+the first leg state of each 20 ms control instant, so the figure is what such a leg state costs
+until stimulation reflects it.
+
+The instants are the middleware's own, on the machine's clock: the leg state's
+``source_timestamp`` (the plant wrote it) and the delivered command's ``received_timestamp``
+in this process (which stands in for the plant, in another process); the hops come from the
+excitation's and the delivered command's ``source_timestamp`` (the controller and the bridge
+wrote them). ``loop_latency_probe_callbacks_*`` are the same path timed by this process's own
+callbacks (its receptions of the leg state and of the delivered command), the figures before
+issue 16's last change: a Python callback's start is late by however long this process waits
+for a core, and its reception of a leg state came after the controller had already answered
+it in some runs, so those figures moved by 1-3 ms between runs of the same code while the
+path written-to-written did not (checked against times taken inside the plant, the
+controller and the bridge).
 
 Two modes: ``processes`` (each node its own process, as ``ros2 run`` and the launch files start
 them) and ``single`` (plant, bridge and controller in one process on one executor,
@@ -29,6 +39,7 @@ from fes_common.realtime import LOOP_NICENESS, LOOP_RT_PRIORITY, loop_priority
 from fes_msgs.msg import ControllerDiagnostics, LegState, MuscleExcitation, StimulationCommand
 import numpy as np
 import rclpy
+from rclpy.executors import SingleThreadedExecutor
 
 from fes_bringup import system
 from fes_bringup.launch import ProcessGroup, wait_for_nodes
@@ -42,47 +53,67 @@ def measure_loop_latency(duration_s=10.0, subject='able_bodied', mode='processes
 
     Returns
     -------
-    (numpy.ndarray, numpy.ndarray, numpy.ndarray)
-        Leg state -> delivered stimulation of each delivered command; the controller's solve
-        times of the same run (from its diagnostics); the two hops of each command as this
-        process saw them (n, 2): leg state -> excitation (DDS to the controller, its solve,
-        DDS back) and excitation -> delivered (the bridge and the DDS around it), s.
+    dict of numpy.ndarray
+        ``latency``: leg state written (by the plant) -> delivered command received here, of
+        each delivered command; ``hops`` (n, 3): leg state written -> excitation written (DDS
+        to the controller, its solve), excitation written -> delivered command written (DDS to
+        the bridge, checks, mapping, rate limits, the mock device) and delivered command
+        written -> received here (DDS); ``probe_callbacks``: the same path from this
+        process's callback on the leg state to its callback on the delivered command;
+        ``solves``: the controller's solve times of the same run (its diagnostics), s.
     """
     if mode not in MODES:
         raise ValueError(f'mode {mode!r}: use one of {", ".join(MODES)}')
     os.environ.setdefault('ROS_DOMAIN_ID', str(random.randint(201, 230)))
-    params = system.params_file(subject)
-    latencies = []
-    solves = []
-    hops = []
-    leg_received = {}
-    exc_received = {}
+    # The loop's priority as make demo starts it, this process (standing in for the plant)
+    # too: real-time round robin where permitted, else niceness -10, else unchanged
+    # (fes_common.realtime.loop_priority). Entered before rclpy starts, so the middleware's
+    # threads of this process have it as well (they inherit it when the node creates them;
+    # started at the default priority, they waited 1-2 ms for a core behind the loop).
+    with loop_priority(LOOP_NICENESS, LOOP_RT_PRIORITY) as applied:
+        run = _probe_the_loop(duration_s, system.params_file(subject), mode)
+    print(f'[bench] loop ({mode}): priority {applied or "default"}', flush=True)
+    return run
+
+
+def _probe_the_loop(duration_s, params, mode):
+    """Start the loop, probe it for ``duration_s``; return :func:`measure_loop_latency`'s dict."""
+    latencies, solves, hops, callbacks = [], [], [], []
+    leg_seen = {}         # stamp -> (written, ns; reception by this process's callback, s)
+    exc_written = {}      # stamp -> written, ns
     rclpy.init()
     probe = rclpy.create_node('loop_latency_probe')
+    # A single-threaded executor: the middleware's time stamps come with the message info,
+    # which rclpy's events executor does not pass (Jazzy: SystemError).
+    executor = SingleThreadedExecutor()
 
     def stamp_ns(msg):
         return msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
 
-    def on_leg_state(msg):
-        leg_received[stamp_ns(msg)] = time.monotonic()
-        if len(leg_received) > 2000:
-            for key in sorted(leg_received)[:1000]:
-                del leg_received[key]
+    def remember(table, key, value):
+        table[key] = value
+        if len(table) > 2000:
+            for old in sorted(table)[:1000]:
+                del table[old]
 
-    def on_excitation(msg):
-        exc_received[stamp_ns(msg)] = time.monotonic()
-        if len(exc_received) > 2000:
-            for key in sorted(exc_received)[:1000]:
-                del exc_received[key]
+    def on_leg_state(msg, info):
+        remember(leg_seen, stamp_ns(msg), (info['source_timestamp'], time.monotonic()))
 
-    def on_delivered(msg):
+    def on_excitation(msg, info):
+        remember(exc_written, stamp_ns(msg), info['source_timestamp'])
+
+    def on_delivered(msg, info):
         now = time.monotonic()
-        received = leg_received.get(stamp_ns(msg))
-        if received is not None:
-            latencies.append(now - received)
-            excitation = exc_received.get(stamp_ns(msg))
-            if excitation is not None:
-                hops.append((excitation - received, now - excitation))
+        seen = leg_seen.get(stamp_ns(msg))
+        excitation = exc_written.get(stamp_ns(msg))
+        if seen is None or excitation is None:
+            return    # a stop, a dead-man zero or a plan step: no leg state of its own
+        written, received = seen
+        latencies.append((info['received_timestamp'] - written) * 1e-9)
+        hops.append(((excitation - written) * 1e-9,
+                     (info['source_timestamp'] - excitation) * 1e-9,
+                     (info['received_timestamp'] - info['source_timestamp']) * 1e-9))
+        callbacks.append(now - received)
 
     def on_diagnostics(msg):
         if msg.solve_time_s > 0.0:
@@ -95,11 +126,7 @@ def measure_loop_latency(duration_s=10.0, subject='able_bodied', mode='processes
                               qos.COMMAND_QOS)
     probe.create_subscription(MuscleExcitation, topics.EXCITATION, on_excitation,
                               qos.COMMAND_QOS)
-    # The loop's priority as make demo starts it, this process (standing in for the plant)
-    # too: real-time round robin where permitted, else niceness -10, else unchanged
-    # (fes_common.realtime.loop_priority).
-    with tempfile.TemporaryDirectory() as tmp, ProcessGroup(tmp) as group, \
-            loop_priority(LOOP_NICENESS, LOOP_RT_PRIORITY) as applied:
+    with tempfile.TemporaryDirectory() as tmp, ProcessGroup(tmp) as group:
         if mode == 'single':
             group.start('single_process', [sys.executable, '-m', 'fes_bringup.single_process',
                                            '--ros-args', '--params-file', str(params)])
@@ -107,41 +134,48 @@ def measure_loop_latency(duration_s=10.0, subject='able_bodied', mode='processes
             for spec in system.loop_nodes(params, 'mock'):
                 group.start_spec(spec)
         wait_for_nodes(probe, system.LOOP_NODE_NAMES, 60.0, group)
+        executor.add_node(probe)
         group.start_spec(system.gait_player(loop=True))
         # Let the loop settle (JIT, discovery), then measure.
         end = time.monotonic() + 2.0
         while time.monotonic() < end:
-            rclpy.spin_once(probe, timeout_sec=0.05)
-        latencies.clear()
-        solves.clear()
-        hops.clear()
+            executor.spin_once(timeout_sec=0.05)
+        for kept in (latencies, solves, hops, callbacks):
+            kept.clear()
         end = time.monotonic() + duration_s
         while time.monotonic() < end:
             group.check_alive()
-            rclpy.spin_once(probe, timeout_sec=0.05)
+            executor.spin_once(timeout_sec=0.05)
+    executor.remove_node(probe)
+    executor.shutdown(timeout_sec=0.0)
     probe.destroy_node()
     rclpy.try_shutdown()
-    print(f'[bench] loop ({mode}): priority {applied or "default"}', flush=True)
-    return np.array(latencies), np.array(solves), np.array(hops).reshape(-1, 2)
+    return {'latency': np.array(latencies), 'hops': np.array(hops).reshape(-1, 3),
+            'probe_callbacks': np.array(callbacks), 'solves': np.array(solves)}
 
 
 def run_benchmarks(quick=False):
     """Return the loop latency figures of both modes (median and p99, ms), the solve in ROS."""
     out = {}
+
+    def ms(value):
+        return {'value': float(value * 1e3), 'unit': 'ms'}
+
     for mode, prefix in (('processes', 'loop_latency'), ('single', 'loop_latency_single')):
-        lat, solves, hops = measure_loop_latency(4.0 if quick else 12.0, mode=mode)
+        run = measure_loop_latency(4.0 if quick else 12.0, mode=mode)
+        lat, hops = run['latency'], run['hops']
         if lat.size == 0:
             raise RuntimeError(f'no stimulation command was delivered ({mode}): the loop did '
                                'not close')
-        out[f'{prefix}_p50_ms'] = {'value': float(np.median(lat) * 1e3), 'unit': 'ms'}
-        out[f'{prefix}_p99_ms'] = {'value': float(np.percentile(lat, 99) * 1e3), 'unit': 'ms'}
-        for i, hop in enumerate(('controller', 'bridge')):
-            if len(hops):
-                out[f'{prefix}_hop_{hop}_p50_ms'] = {
-                    'value': float(np.median(hops[:, i]) * 1e3), 'unit': 'ms'}
+        out[f'{prefix}_p50_ms'] = ms(np.median(lat))
+        out[f'{prefix}_p99_ms'] = ms(np.percentile(lat, 99))
+        for i, hop in enumerate(('controller', 'bridge', 'delivery')):
+            out[f'{prefix}_hop_{hop}_p50_ms'] = ms(np.median(hops[:, i]))
+        out[f'{prefix}_probe_callbacks_p50_ms'] = ms(np.median(run['probe_callbacks']))
+        out[f'{prefix}_probe_callbacks_p99_ms'] = ms(np.percentile(run['probe_callbacks'], 99))
         if mode == 'processes':
+            solves = run['solves']
             out['loop_delivered_commands'] = {'value': float(lat.size), 'unit': 'commands'}
-            out['controller_solve_p99_ros_ms'] = {
-                'value': float(np.percentile(solves, 99) * 1e3) if solves.size else float('nan'),
-                'unit': 'ms'}
+            out['controller_solve_p99_ros_ms'] = (ms(np.percentile(solves, 99)) if solves.size
+                                                  else {'value': float('nan'), 'unit': 'ms'})
     return out
