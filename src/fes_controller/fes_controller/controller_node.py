@@ -260,6 +260,9 @@ class ControllerNode(Node):
             post_callback=self._on_clock_jump)
         self.pub_exc = self.create_publisher(MuscleExcitation, topics.EXCITATION,
                                              qos.COMMAND_QOS)
+        # One message object per publisher, refilled each step (publish serialises it at
+        # once): no construction on the path from the leg state to u_0.
+        self._exc_msg = MuscleExcitation()
         # The plan goes out right after its excitation (never delaying u_0), same stamp.
         self.pub_plan = self.create_publisher(ExcitationPlan, topics.EXCITATION_PLAN,
                                               qos.COMMAND_QOS)
@@ -630,12 +633,12 @@ class ControllerNode(Node):
     def _publish(self, excitation, leg, status, text, step=None):
         if not self.context.ok():
             return  # shutting down: the publishers are gone
-        msg = MuscleExcitation()
+        msg = self._exc_msg
         if leg is not None:
             msg.header.stamp = leg.header.stamp
         else:
             msg.header.stamp = self.get_clock().now().to_msg()
-        msg.excitation = [float(v) for v in np.clip(excitation, 0.0, 1.0)]
+        msg.excitation = [min(max(float(v), 0.0), 1.0) for v in excitation]
         self.pub_exc.publish(msg)
         if step is not None and step.plan is not None:
             plan = self._plan_msg

@@ -169,6 +169,10 @@ class StimulatorBridgeNode(Node):
         self.pub_delivered = self.create_publisher(StimulationCommand,
                                                    topics.STIMULATION_DELIVERED,
                                                    qos.COMMAND_QOS)
+        # One message refilled per command (publish serialises it at once); its configuration
+        # fields are set again when the configuration changes (configure).
+        self._delivered_msg = StimulationCommand()
+        self._delivered_config = None
         self.pub_status = self.create_publisher(StimulatorStatus, topics.STIMULATOR_STATUS,
                                                 qos.STATUS_QOS)
         self.pub_frames = self.create_publisher(StimulatorFrame, topics.STIMULATOR_FRAMES,
@@ -385,17 +389,20 @@ class StimulatorBridgeNode(Node):
         if delivered is None or self.core is None:
             return
         cfg = self.core.config
-        msg = StimulationCommand()
+        msg = self._delivered_msg
+        if self._delivered_config is not cfg:
+            # The configuration's fields once per configure, not on every command.
+            msg.channel = [int(c) for c in cfg.channel_numbers]
+            msg.muscle = [int(m) for m in cfg.channel_muscles]
+            msg.pulse_mode = [int(m) for m in cfg.pulse_modes]
+            msg.frequency_hz = float(cfg.frequency_hz)
+            self._delivered_config = cfg
         if source_stamp is not None and (source_stamp.sec or source_stamp.nanosec):
             msg.header.stamp = source_stamp
         else:
             msg.header.stamp = self.get_clock().now().to_msg()
-        msg.channel = [int(c) for c in cfg.channel_numbers]
-        msg.muscle = [int(m) for m in cfg.channel_muscles]
         msg.pulse_width_us = [float(v) for v in delivered.pulse_width_us]
         msg.current_ma = [float(v) for v in delivered.current_ma]
-        msg.pulse_mode = [int(m) for m in cfg.pulse_modes]
-        msg.frequency_hz = float(cfg.frequency_hz)
         msg.excitation = [float(v) for v in delivered.excitation]
         self.pub_delivered.publish(msg)
 
