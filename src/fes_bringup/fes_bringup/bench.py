@@ -50,11 +50,14 @@ def run_all(quick=False, only=None):
             errors[module_name] = f'{type(exc).__name__}: {exc}'
             traceback.print_exc()
         durations[module_name] = round(time.monotonic() - start, 2)
-    ros, offline = (figures.get(f'controller_solve_p99_{k}_ms') for k in ('ros', 'offline'))
-    if ros and offline and offline['value'] > 0.0:
-        # The issue-16 goal: at most 1.5 (both from this one run).
-        figures['controller_solve_p99_ros_over_offline'] = {
-            'value': ros['value'] / offline['value'], 'unit': 'ratio'}
+    ros = figures.get('controller_solve_p99_ros_ms')
+    # The issue-16 goal: at most 1.5 against the offline figure (both from this one run); and
+    # the same against the offline solves at the loop's cadence (what ROS adds beyond it).
+    for kind in ('offline', 'offline_paced'):
+        offline = figures.get(f'controller_solve_p99_{kind}_ms')
+        if ros and offline and offline['value'] > 0.0:
+            figures[f'controller_solve_p99_ros_over_{kind}'] = {
+                'value': ros['value'] / offline['value'], 'unit': 'ratio'}
     return figures, errors, durations
 
 

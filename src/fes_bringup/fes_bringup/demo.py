@@ -12,6 +12,7 @@ talks to a real RehaStim2 (read the README's hardware section first).
 """
 
 import argparse
+import contextlib
 import datetime
 import json
 import os
@@ -22,7 +23,8 @@ from pathlib import Path
 
 from fes_bags.reference_gait import default_gait_bag
 from fes_common import qos, topics
-from fes_common.realtime import LOOP_NICENESS, LOOP_RT_PRIORITY, loop_priority
+from fes_common.realtime import (LOOP_NICENESS, LOOP_RT_PRIORITY, loop_priority,
+                                 low_latency_idle)
 from fes_model.gait_reference import load_reference_gait
 from fes_msgs.msg import ControllerDiagnostics
 from fes_msgs.srv import ResetLeg
@@ -204,6 +206,9 @@ def main(argv=None) -> int:
     parser.add_argument('--rt-priority', type=int, default=LOOP_RT_PRIORITY,
                         help='round-robin real-time priority of the loop processes (1-99, 0: '
                              f'none; default {LOOP_RT_PRIORITY}; tried before --niceness)')
+    parser.add_argument('--let-idle-cpus-sleep', action='store_true',
+                        help='do not hold /dev/cpu_dma_latency at 0 during the run (by '
+                             'default idle CPUs poll while the loop runs, where permitted)')
     args = parser.parse_args(argv)
     if args.transport == 'serial' and not args.serial_port:
         parser.error('--transport serial needs --serial-port (e.g. /dev/ttyUSB0)')
@@ -218,13 +223,16 @@ def main(argv=None) -> int:
     rclpy.init()
     probe = rclpy.create_node('demo_probe')
     summaries = {}
+    # Idle CPUs poll while the loop runs (fes_common.realtime.low_latency_idle), unless asked.
+    idle = contextlib.nullcontext() if args.let_idle_cpus_sleep else low_latency_idle()
     try:
-        for subject in args.subjects:
-            bag = run_subject(subject, run_root / subject, gait_bag, probe, args.transport,
-                              args.serial_port, niceness=args.niceness,
-                              rt_priority=args.rt_priority)
-            _progress(f'{subject}: recorded {bag}; making the report')
-            summaries[subject] = make_report(bag, run_root / subject, subject)
+        with idle:
+            for subject in args.subjects:
+                bag = run_subject(subject, run_root / subject, gait_bag, probe, args.transport,
+                                  args.serial_port, niceness=args.niceness,
+                                  rt_priority=args.rt_priority)
+                _progress(f'{subject}: recorded {bag}; making the report')
+                summaries[subject] = make_report(bag, run_root / subject, subject)
     except (LaunchError, FileNotFoundError) as err:
         print(f'\n[demo] error: {err}', file=sys.stderr)
         return 1

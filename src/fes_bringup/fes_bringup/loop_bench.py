@@ -35,7 +35,8 @@ import tempfile
 import time
 
 from fes_common import qos, topics
-from fes_common.realtime import LOOP_NICENESS, LOOP_RT_PRIORITY, loop_priority
+from fes_common.realtime import (LOOP_NICENESS, LOOP_RT_PRIORITY, loop_priority,
+                                 low_latency_idle)
 from fes_msgs.msg import ControllerDiagnostics, LegState, MuscleExcitation, StimulationCommand
 import numpy as np
 import rclpy
@@ -69,10 +70,13 @@ def measure_loop_latency(duration_s=10.0, subject='able_bodied', mode='processes
     # too: real-time round robin where permitted, else niceness -10, else unchanged
     # (fes_common.realtime.loop_priority). Entered before rclpy starts, so the middleware's
     # threads of this process have it as well (they inherit it when the node creates them;
-    # started at the default priority, they waited 1-2 ms for a core behind the loop).
-    with loop_priority(LOOP_NICENESS, LOOP_RT_PRIORITY) as applied:
+    # started at the default priority, they waited 1-2 ms for a core behind the loop). And
+    # with idle CPUs polling, as make demo runs the loop (fes_common.realtime.low_latency_idle).
+    with loop_priority(LOOP_NICENESS, LOOP_RT_PRIORITY) as applied, \
+            low_latency_idle() as polling:
         run = _probe_the_loop(duration_s, system.params_file(subject), mode)
-    print(f'[bench] loop ({mode}): priority {applied or "default"}', flush=True)
+    print(f'[bench] loop ({mode}): priority {applied or "default"}, idle CPUs '
+          f'{"polling" if polling else "may sleep"}', flush=True)
     return run
 
 

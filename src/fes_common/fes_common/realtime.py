@@ -1,13 +1,16 @@
-"""The real-time loop's scheduling priority (pure, no rclpy).
+"""The real-time loop's scheduling priority and idle latency (pure, no rclpy).
 
 :func:`loop_priority` starts the loop's processes (plant, controller, stimulator bridge, the
 benchmarks standing in for them) above batch work: real-time round robin where permitted
 (CAP_SYS_NICE, or root in a container that allows it), else niceness -10, else unchanged with a
-note. Used by ``make demo`` (:mod:`fes_bringup.demo`), the loop and bridge benchmarks.
+note. :func:`low_latency_idle` keeps idle CPUs from sleeping while the loop runs (the PM QoS
+request of real-time Linux practice, as ``cyclictest`` makes it). Both are used by ``make demo``
+(:mod:`fes_bringup.demo`), the loop and bridge benchmarks.
 """
 
 import contextlib
 import os
+import struct
 
 # Niceness the loop's processes are started with (Linux: -20 highest .. 19 lowest). A wall-clock
 # control loop competing with batch work on a small machine stalls for 100-400 ms at the default
@@ -55,3 +58,36 @@ def loop_priority(niceness, rt_priority=0):
             os.sched_setscheduler(0, before_policy, before_param)
         elif applied == 'nice':
             os.setpriority(os.PRIO_PROCESS, 0, before_nice)
+
+
+#: Linux's PM QoS device: while a process holds it open with a latency of 0 written, idle CPUs
+#: poll instead of halting, so a wake-up (the next leg state, the next command) finds its CPU
+#: running (on this 2-core VM the same MPC solves paced at 20 ms took 0.63 ms p50 with idle
+#: CPUs halting, 0.29 ms with this request held, as back to back).
+CPU_DMA_LATENCY_PATH = '/dev/cpu_dma_latency'
+
+
+@contextlib.contextmanager
+def low_latency_idle(path=CPU_DMA_LATENCY_PATH):
+    """Hold a PM QoS request of zero wake-up latency for the block, where permitted.
+
+    The request is the system's for as long as the block runs (the idle CPUs poll: more power,
+    and on a VM host CPU time, for a loop that wakes every few milliseconds). Yields True when
+    it is held, False with a note on stdout when the device is missing or not writable (it is
+    root's only).
+    """
+    fd = None
+    try:
+        fd = os.open(path, os.O_WRONLY)
+        os.write(fd, struct.pack('i', 0))
+    except OSError as err:
+        if fd is not None:
+            os.close(fd)
+            fd = None
+        print(f'note: cannot hold {path} at 0 ({err}); idle CPUs may sleep between the '
+              'control steps (slower wake-ups of the loop)', flush=True)
+    try:
+        yield fd is not None
+    finally:
+        if fd is not None:
+            os.close(fd)

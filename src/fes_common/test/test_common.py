@@ -213,3 +213,35 @@ def test_the_ignored_signal_race_report_alone_is_dropped():
     hook(race)
     hook(other)
     assert passed == [other]
+
+
+def test_low_latency_idle_holds_a_zero_request_for_the_block_only(tmp_path, capsys):
+    """The PM QoS request is a 32-bit 0 written to the device, held open until the block ends."""
+    import struct
+
+    from fes_common import realtime
+
+    device = tmp_path / 'cpu_dma_latency'
+    device.write_bytes(b'')
+    opened = []
+    real_close = os.close
+
+    def close(fd):
+        opened.remove(fd)
+        real_close(fd)
+    real_open = os.open
+
+    def open_(path, flags, *args):
+        fd = real_open(path, flags, *args)
+        opened.append(fd)
+        return fd
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(realtime.os, 'open', open_)
+        mp.setattr(realtime.os, 'close', close)
+        with realtime.low_latency_idle(str(device)) as held:
+            assert held and len(opened) == 1
+            assert device.read_bytes() == struct.pack('i', 0)
+        assert opened == []                     # released with the block
+        with realtime.low_latency_idle(str(tmp_path / 'missing' / 'device')) as held:
+            assert not held and opened == []
+    assert 'cannot hold' in capsys.readouterr().out

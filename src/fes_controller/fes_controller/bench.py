@@ -7,6 +7,11 @@ reduced (4-state) model (on the same problems from the mechanical state), horizo
 closed-loop tracking of both subjects; the MPC's
 closed-loop cost over the whole-trial optimum's (able-bodied, same cost and model).
 
+``controller_solve_p99_offline_paced_ms``: the same warm problems as ``mpc_fast_full_*``, one
+every 20 ms with the process idle in between (the loop's cadence, no ROS, idle CPUs polling as
+the loop runs them: :func:`fes_common.realtime.low_latency_idle`); back to back the solver's data
+stays in the caches, at the loop's cadence it does not.
+
 ``offline_loop_realtime_factor``: simulated seconds per wall second of the offline closed loop
 (MPC and 1 kHz plant in one thread, able-bodied, the whole reference gait).
 ``new_subject_first_solve_s``: with the model structure built (the able-bodied loop ran), the
@@ -20,6 +25,7 @@ from dataclasses import replace
 import json
 import time
 
+from fes_common.realtime import low_latency_idle
 from fes_model.dynamics import LegModel
 from fes_model.gait_reference import load_reference_gait
 from fes_model.profile import load_profile
@@ -73,6 +79,21 @@ def _solve_times(solver, problems, count=None):
     return [solver.solve(warm[i][0], warm[i][1], warm[i][2]).solve_time_s for i in idx]
 
 
+def _paced_solve_times(solver, problems, period_s=0.02, count=None):
+    """Solve times (s) of the warm problems, one every ``period_s`` (idle in between)."""
+    warm = [p for p in problems if not p[3]]
+    idx = np.arange(len(warm)) if count is None else np.unique(
+        np.linspace(0, len(warm) - 1, count).astype(int))
+    times = []
+    with low_latency_idle():
+        due = time.monotonic()
+        for i in idx:
+            due += period_s
+            time.sleep(max(0.0, due - time.monotonic()))
+            times.append(solver.solve(warm[i][0], warm[i][1], warm[i][2]).solve_time_s)
+    return times
+
+
 def new_subject_first_solve_s(trajectory, rng=None):
     """Seconds from a never-seen profile to its first MPC solve (structure already built)."""
     rng = rng or np.random.default_rng()
@@ -109,6 +130,10 @@ def run_benchmarks(quick=False):
     # The node's solver and horizon (fast, full, 25 steps), offline: the reference of the
     # loop benchmark's controller_solve_p99_ros_ms (solves inside ROS, same bench run).
     out['controller_solve_p99_offline_ms'] = {'value': p99, 'unit': 'ms'}
+    out['controller_solve_p99_offline_paced_ms'] = {
+        'value': _percentiles_ms(_paced_solve_times(cap_full.inner, cap_full.problems,
+                                                    count=30 if quick else 200))[1],
+        'unit': 'ms'}
     ipopt_full = IpoptSolver(ctrl_full.prediction, MpcSettings(solver='ipopt'))
     p50, p99 = _percentiles_ms(_solve_times(ipopt_full, cap_full.problems, n_ipopt))
     out['mpc_ipopt_full_p50_ms'] = {'value': p50, 'unit': 'ms'}

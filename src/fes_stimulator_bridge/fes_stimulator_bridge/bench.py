@@ -11,7 +11,8 @@ no frame and *late* when its frame left after the next command was due; both are
 import gc
 import time
 
-from fes_common.realtime import LOOP_NICENESS, LOOP_RT_PRIORITY, loop_priority
+from fes_common.realtime import (LOOP_NICENESS, LOOP_RT_PRIORITY, loop_priority,
+                                 low_latency_idle)
 from fes_model.profile import RecruitmentCalibration
 import numpy as np
 
@@ -79,9 +80,10 @@ def run_benchmarks(quick=False) -> dict:
     # made 227 of 3000 frames late at 1 kHz.
     # And with the garbage collector's heap frozen, as the node's main() does (run_node_main
     # freeze_gc): a full collection over the models and codecs is a pause of milliseconds.
+    # Idle CPUs polling too, as make demo runs the loop (fes_common.realtime.low_latency_idle).
     gc.collect()
     gc.freeze()
-    with loop_priority(LOOP_NICENESS, LOOP_RT_PRIORITY):
+    with loop_priority(LOOP_NICENESS, LOOP_RT_PRIORITY), low_latency_idle():
         lat50, bad50 = _run(50.0, 2.0 if quick else 10.0)
         _, bad1k = _run(1000.0, 0.5 if quick else 3.0)
     return {
