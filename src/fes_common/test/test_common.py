@@ -2,13 +2,14 @@
 
 import os
 import signal
+import struct
 import subprocess
 import sys
 import textwrap
 import time
 from types import SimpleNamespace
 
-from fes_common import qos, topics
+from fes_common import qos, realtime, topics
 from fes_common.node_main import _race_report_filtered, split_ros_args, StopRequest
 from fes_common import testing
 from fes_common.testing import child_env, private_ros_domain, stop_process, ros_domain_range
@@ -217,10 +218,6 @@ def test_the_ignored_signal_race_report_alone_is_dropped():
 
 def test_low_latency_idle_holds_a_zero_request_for_the_block_only(tmp_path, capsys):
     """The PM QoS request is a 32-bit 0 written to the device, held open until the block ends."""
-    import struct
-
-    from fes_common import realtime
-
     device = tmp_path / 'cpu_dma_latency'
     device.write_bytes(b'')
     opened = []

@@ -8,9 +8,11 @@ import os
 import signal
 import subprocess
 
-from fes_msgs.msg import StimulatorStatus
-from fes_common import topics
+from fes_common import qos, topics
+from fes_msgs.msg import MuscleExcitation, StimulatorStatus
+from fes_stimulator_bridge import bridge_node, safety
 import pytest
+import rclpy
 from rclpy.lifecycle import TransitionCallbackReturn
 from std_srvs.srv import Trigger
 
@@ -123,11 +125,6 @@ def test_commands_skip_the_graph_query_only_while_the_source_is_verified(
     verification older than ``SOURCE_VERIFIED_MAX_AGE_S``, makes the next command query it,
     and the second publisher latches the command-source fault at that command.
     """
-    import rclpy
-    from fes_common import qos
-    from fes_msgs.msg import MuscleExcitation
-    from fes_stimulator_bridge import bridge_node, safety
-
     node = make_bridge()
     executor.add_node(node)
     assert node.trigger_configure() == TransitionCallbackReturn.SUCCESS
