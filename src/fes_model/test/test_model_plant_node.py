@@ -163,10 +163,17 @@ def test_node_stimulation_mode_and_gait_inputs(probe):
                                  frequency_hz=33.0)
         ref = GaitReference()
         ref.sample = [GaitSample(trunk_angle_rad=0.2, grf_y_n=0.0)]
-        end = time.monotonic() + 0.3
-        while time.monotonic() < end:  # the gait input starts the trial
+        # The gait input starts the trial: sent until the plant's states show its trunk angle
+        # (a command first would start it instead, with the trunk still at 0). The plant's
+        # reader can match the probe's writer after that writer saw the match, and drops what
+        # comes from a writer it does not know yet: a fixed 0.3 s of gait input was once not
+        # received under load, the stimulation then started the trial.
+        end = time.monotonic() + 10.0
+        while time.monotonic() < end and not any(m.trunk_angle_rad == 0.2
+                                                 for _, m in got.states):
             gait_pub.publish(ref)
             _spin_for(probe, 0.05)
+        assert any(m.trunk_angle_rad == 0.2 for _, m in got.states), 'no gait input received'
         end = time.monotonic() + 1.2
         while time.monotonic() < end:
             stim_pub.publish(cmd)
