@@ -71,26 +71,28 @@ def _reduced(problems):
              x_guess[:, :4], cold) for data, guess, x_guess, cold in problems]
 
 
-def _solve_times(solver, problems, count=None):
-    """Solve times (s) of ``solver`` on warm-started problems (``count`` evenly spread)."""
+def _warm(problems, count=None):
+    """Return the warm-started problems (``count`` of them evenly spread; all when None)."""
     warm = [p for p in problems if not p[3]]
     idx = np.arange(len(warm)) if count is None else np.unique(
         np.linspace(0, len(warm) - 1, count).astype(int))
-    return [solver.solve(warm[i][0], warm[i][1], warm[i][2]).solve_time_s for i in idx]
+    return [warm[i] for i in idx]
+
+
+def _solve_times(solver, problems, count=None):
+    """Solve times (s) of ``solver`` on warm-started problems (``count`` evenly spread)."""
+    return [solver.solve(data, u, x).solve_time_s for data, u, x, _ in _warm(problems, count)]
 
 
 def _paced_solve_times(solver, problems, period_s=0.02, count=None):
     """Solve times (s) of the warm problems, one every ``period_s`` (idle in between)."""
-    warm = [p for p in problems if not p[3]]
-    idx = np.arange(len(warm)) if count is None else np.unique(
-        np.linspace(0, len(warm) - 1, count).astype(int))
     times = []
     with low_latency_idle():
         due = time.monotonic()
-        for i in idx:
+        for data, u, x, _ in _warm(problems, count):
             due += period_s
             time.sleep(max(0.0, due - time.monotonic()))
-            times.append(solver.solve(warm[i][0], warm[i][1], warm[i][2]).solve_time_s)
+            times.append(solver.solve(data, u, x).solve_time_s)
     return times
 
 
