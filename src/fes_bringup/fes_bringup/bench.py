@@ -8,6 +8,7 @@ prints a table and writes the figures with the machine, versions and date of the
 import argparse
 import datetime
 import json
+import math
 from pathlib import Path
 import sys
 import time
@@ -50,15 +51,35 @@ def run_all(quick=False, only=None):
             errors[module_name] = f'{type(exc).__name__}: {exc}'
             traceback.print_exc()
         durations[module_name] = round(time.monotonic() - start, 2)
-    ros = figures.get('controller_solve_p99_ros_ms')
-    # The issue-16 goal: at most 1.5 against the offline figure (both from this one run); and
-    # the same against the offline solves at the loop's cadence (what ROS adds beyond it).
-    for kind in ('offline', 'offline_paced'):
-        offline = figures.get(f'controller_solve_p99_{kind}_ms')
-        if ros and offline and offline['value'] > 0.0:
-            figures[f'controller_solve_p99_ros_over_{kind}'] = {
-                'value': ros['value'] / offline['value'], 'unit': 'ratio'}
+    figures.update(solve_ratios(figures))
     return figures, errors, durations
+
+
+# (ROS figure, offline figure, ratio figure). The issue-16 goal: p99 of all solves inside ROS
+# at most 1.5 times the offline one (both from this one run); the same against the offline
+# solves at the loop's cadence (what ROS adds beyond it); and kind by kind, the same work on
+# both sides (the real-time iteration's p99, the tail recovery's median).
+SOLVE_RATIOS = (
+    ('controller_solve_p99_ros_ms', 'controller_solve_p99_offline_ms',
+     'controller_solve_p99_ros_over_offline'),
+    ('controller_solve_p99_ros_ms', 'controller_solve_p99_offline_paced_ms',
+     'controller_solve_p99_ros_over_offline_paced'),
+    ('controller_solve_one_iteration_p99_ros_ms', 'controller_solve_one_iteration_p99_offline_ms',
+     'controller_solve_one_iteration_p99_ros_over_offline'),
+    ('controller_solve_tail_recovery_p50_ros_ms', 'controller_solve_tail_recovery_p50_offline_ms',
+     'controller_solve_tail_recovery_p50_ros_over_offline'),
+)
+
+
+def solve_ratios(figures):
+    """Return the ratios of :data:`SOLVE_RATIOS` whose two figures are there (and finite)."""
+    out = {}
+    for ros_name, offline_name, ratio_name in SOLVE_RATIOS:
+        ros, offline = figures.get(ros_name), figures.get(offline_name)
+        if (ros and offline and offline['value'] > 0.0
+                and math.isfinite(ros['value']) and math.isfinite(offline['value'])):
+            out[ratio_name] = {'value': ros['value'] / offline['value'], 'unit': 'ratio'}
+    return out
 
 
 def main(argv=None) -> int:

@@ -25,7 +25,11 @@ Two modes: ``processes`` (each node its own process, as ``ros2 run`` and the lau
 them) and ``single`` (plant, bridge and controller in one process on one executor,
 :mod:`fes_bringup.single_process`). The controller's solve times inside ROS come from its
 diagnostics during the same run (``controller_solve_p99_ros_ms``), next to the offline figure of
-the controller benchmark (``controller_solve_p99_offline_ms``, same solver and horizon).
+the controller benchmark (``controller_solve_p99_offline_ms``, same solver and horizon); and by
+kind of solve (:func:`solve_figures`), since the loop's solves inside ROS are not the offline
+loop's mix: 1-5 % of them are tail recoveries (four Gauss-Newton iterations, 1.2-1.8 ms) at
+one phase of every looped gait cycle, which the offline trial never needs, and they alone set
+the p99 of all solves.
 """
 
 import os
@@ -121,7 +125,7 @@ def _probe_the_loop(duration_s, params, mode):
 
     def on_diagnostics(msg):
         if msg.solve_time_s > 0.0:
-            solves.append(msg.solve_time_s)
+            solves.append((msg.solve_time_s, msg.iterations))
 
     probe.create_subscription(ControllerDiagnostics, topics.CONTROLLER_DIAGNOSTICS,
                               on_diagnostics, qos.STATE_QOS)
@@ -155,7 +159,8 @@ def _probe_the_loop(duration_s, params, mode):
     probe.destroy_node()
     rclpy.try_shutdown()
     return {'latency': np.array(latencies), 'hops': np.array(hops).reshape(-1, 3),
-            'probe_callbacks': np.array(callbacks), 'solves': np.array(solves)}
+            'probe_callbacks': np.array(callbacks),
+            'solves': np.array(solves, dtype=float).reshape(-1, 2)}
 
 
 def run_benchmarks(quick=False):
@@ -178,8 +183,31 @@ def run_benchmarks(quick=False):
         out[f'{prefix}_probe_callbacks_p50_ms'] = ms(np.median(run['probe_callbacks']))
         out[f'{prefix}_probe_callbacks_p99_ms'] = ms(np.percentile(run['probe_callbacks'], 99))
         if mode == 'processes':
-            solves = run['solves']
             out['loop_delivered_commands'] = {'value': float(lat.size), 'unit': 'commands'}
-            out['controller_solve_p99_ros_ms'] = (ms(np.percentile(solves, 99)) if solves.size
-                                                  else {'value': float('nan'), 'unit': 'ms'})
+            out.update(solve_figures(run['solves']))
     return out
+
+
+def solve_figures(solves):
+    """Figures of the controller's solves inside ROS from (solve time s, iterations) rows.
+
+    ``controller_solve_p99_ros_ms`` of all of them, and by kind as the controller benchmark
+    times them offline: the real-time iteration (one Gauss-Newton iteration) and the tail
+    recovery (more than one; :class:`fes_controller.ocp.FastSolver`), with its share.
+    """
+    solves = np.asarray(solves, dtype=float).reshape(-1, 2)
+    times, iterations = solves[:, 0], solves[:, 1]
+    one, recovered = times[iterations <= 1], times[iterations > 1]
+
+    def ms(values, q):
+        return {'value': float(np.percentile(values, q) * 1e3) if values.size else float('nan'),
+                'unit': 'ms'}
+
+    return {
+        'controller_solve_p99_ros_ms': ms(times, 99),
+        'controller_solve_one_iteration_p99_ros_ms': ms(one, 99),
+        'controller_solve_tail_recovery_share_ros': {
+            'value': float(100.0 * recovered.size / times.size) if times.size else float('nan'),
+            'unit': '% of solves'},
+        'controller_solve_tail_recovery_p50_ros_ms': ms(recovered, 50),
+    }

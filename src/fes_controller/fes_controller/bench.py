@@ -40,16 +40,19 @@ from .offline import _interp_w, initial_state, run_closed_loop, solve_whole_tria
 
 
 class _Capture:
-    """Solver wrapper recording every problem and warm start it is given."""
+    """Solver wrapper recording every problem and warm start it is given, and its iterations."""
 
     def __init__(self, inner):
         self.inner = inner
         self.problems = []
+        self.iterations = []
 
     def solve(self, data, u_guess, x_guess=None, cold=False, previous_cost=None):
         self.problems.append((data, np.array(u_guess), None if x_guess is None
                               else np.array(x_guess), cold))
-        return self.inner.solve(data, u_guess, x_guess, cold, previous_cost)
+        result = self.inner.solve(data, u_guess, x_guess, cold, previous_cost)
+        self.iterations.append(int(result.iterations))
+        return result
 
 
 def _percentiles_ms(times_s):
@@ -96,6 +99,27 @@ def _paced_solve_times(solver, problems, period_s=0.02, count=None):
     return times
 
 
+# A previous cost below zero puts every warm start above the tail-recovery threshold
+# (TAIL_RECOVERY_FACTOR * previous + TAIL_RECOVERY_MARGIN < 0 <= any cost): the solver then
+# runs its recovery schedule (4 Gauss-Newton iterations) on the problem.
+_ALWAYS_RECOVER = -1.0
+
+
+def _recovery_solve_times(solver, problems, count=None):
+    """Solve times (s) of the warm problems with the tail recovery forced on each.
+
+    Only solves that ran more than one iteration count (a recovery can stop early when a step
+    is not accepted); none at all means the threshold no longer works as described above.
+    """
+    results = [solver.solve(data, u, x, previous_cost=_ALWAYS_RECOVER)
+               for data, u, x, _ in _warm(problems, count)]
+    times = [r.solve_time_s for r in results if r.iterations > 1]
+    if not times:
+        raise RuntimeError('no forced tail recovery ran more than one iteration: the recovery '
+                           'threshold of FastSolver changed; update _ALWAYS_RECOVER')
+    return times
+
+
 def new_subject_first_solve_s(trajectory, rng=None):
     """Seconds from a never-seen profile to its first MPC solve (structure already built)."""
     rng = rng or np.random.default_rng()
@@ -132,6 +156,21 @@ def run_benchmarks(quick=False):
     # The node's solver and horizon (fast, full, 25 steps), offline: the reference of the
     # loop benchmark's controller_solve_p99_ros_ms (solves inside ROS, same bench run).
     out['controller_solve_p99_offline_ms'] = {'value': p99, 'unit': 'ms'}
+    # The same by kind of solve, as the loop benchmark splits the solves inside ROS: the
+    # real-time iteration (one Gauss-Newton iteration) and the tail recovery (four; forced
+    # here on the same warm problems, since the offline loop seldom needs one), with the share
+    # of warm solves that recovered.
+    warm_iterations = np.array([n for n, s in zip(cap_full.iterations, cap_full.problems)
+                                if not s[3]])
+    one = [t for t, n in zip(warm_fast, warm_iterations) if n == 1]
+    out['controller_solve_one_iteration_p99_offline_ms'] = {
+        'value': _percentiles_ms(one)[1], 'unit': 'ms'}
+    out['controller_solve_tail_recovery_share_offline'] = {
+        'value': float(100.0 * np.mean(warm_iterations > 1)), 'unit': '% of solves'}
+    out['controller_solve_tail_recovery_p50_offline_ms'] = {
+        'value': _percentiles_ms(_recovery_solve_times(cap_full.inner, cap_full.problems,
+                                                       10 if quick else 60))[0],
+        'unit': 'ms'}
     out['controller_solve_p99_offline_paced_ms'] = {
         'value': _percentiles_ms(_paced_solve_times(cap_full.inner, cap_full.problems,
                                                     count=30 if quick else 200))[1],

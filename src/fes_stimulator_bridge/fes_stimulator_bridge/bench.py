@@ -5,7 +5,10 @@ rate limiting) until its StartChannelListMode frame is written to the link, with
 transport (in-process RehaStim2 model, real ScienceMode2 codec, every update acknowledged
 before the next). Commands are issued on a fixed schedule; a command is *dropped* when it produced
 no frame and *late* when its frame left after the next command was due; both are counted in the
-``bridge_dropped_frames_*`` figures.
+``bridge_dropped_frames_*`` figures. ``host_late_wakeups_1khz``: the same 1 kHz schedule for
+the same time with no bridge, the wake-ups later than a period: the machine's floor under the
+bridge's figure. A pause of a few milliseconds makes the commands due during it late, and the
+next few while the schedule catches up (each takes 0.1-0.3 ms).
 """
 
 import gc
@@ -21,6 +24,33 @@ from fes_stimulator_bridge import core, safety, transport
 
 def _calibration():
     return RecruitmentCalibration('pulse_width', 60.0, 350.0, 60.0, 15.0, 80.0, 300.0, 33.0)
+
+
+def _wait_until_ns(due_ns):
+    """Sleep until ``due_ns`` (monotonic), the last 0.3 ms in short yields."""
+    while True:
+        left = due_ns - time.monotonic_ns()
+        if left <= 0:
+            return
+        time.sleep(min(left, 200_000) / 1e9 if left > 300_000 else 0)
+
+
+def _host_late_wakeups(rate_hz, duration_s):
+    """Count the wake-ups of the same schedule, with no bridge, later than one period.
+
+    The machine's own floor under ``bridge_dropped_frames_*``: a command whose frame left more
+    than a period after it was due is late there; a wake-up that late here was late before
+    any bridge work.
+    """
+    period_ns = int(1e9 / rate_hz)
+    start = time.monotonic_ns() + period_ns
+    late = 0
+    for k in range(int(rate_hz * duration_s)):
+        due = start + k * period_ns
+        _wait_until_ns(due)
+        if time.monotonic_ns() > due + period_ns:
+            late += 1
+    return late
 
 
 def _run(rate_hz, duration_s):
@@ -43,11 +73,7 @@ def _run(rate_hz, duration_s):
     try:
         for k in range(n):
             due = start + k * period_ns
-            while True:
-                left = due - time.monotonic_ns()
-                if left <= 0:
-                    break
-                time.sleep(min(left, 200_000) / 1e9 if left > 300_000 else 0)
+            _wait_until_ns(due)
             before = len(frames)
             t_in = time.monotonic_ns()
             delivered, reason = bridge.handle_excitation(list(rng.uniform(0.0, 1.0, 4)))
@@ -86,11 +112,13 @@ def run_benchmarks(quick=False) -> dict:
     with loop_priority(LOOP_NICENESS, LOOP_RT_PRIORITY), low_latency_idle():
         lat50, bad50 = _run(50.0, 2.0 if quick else 10.0)
         _, bad1k = _run(1000.0, 0.5 if quick else 3.0)
+        host1k = _host_late_wakeups(1000.0, 0.5 if quick else 3.0)
     return {
         'bridge_latency_p50_ms': {'value': float(np.percentile(lat50, 50)), 'unit': 'ms'},
         'bridge_latency_p99_ms': {'value': float(np.percentile(lat50, 99)), 'unit': 'ms'},
         'bridge_dropped_frames_50hz': {'value': float(bad50), 'unit': 'frames'},
         'bridge_dropped_frames_1khz': {'value': float(bad1k), 'unit': 'frames'},
+        'host_late_wakeups_1khz': {'value': float(host1k), 'unit': 'wake-ups'},
     }
 
 
