@@ -104,6 +104,9 @@ class MpcController:
         self.cold = True
         # Eq. 8 cost of the plan the warm start is shifted from (None: no such plan).
         self.previous_cost = None
+        # What the last push to the past started from (activation estimate, past, mechanical
+        # state, gait inputs) and the command pushed: account_delivered redoes that push.
+        self._last_push = None
 
     def model_state(self, x_mech):
         """Return the prediction's initial state: measured mechanics (+ estimated activations)."""
@@ -114,6 +117,9 @@ class MpcController:
 
     def _advance(self, x_mech, w0, w1, command):
         """Integrate the activation estimate over one step and push ``command`` to the past."""
+        self._last_push = (self.activation_state.copy(), self.past.copy(),
+                           np.array(x_mech, dtype=float), np.array(w0, dtype=float),
+                           np.array(w1, dtype=float), np.array(command, dtype=float))
         ev = self._full_step
         pool = self._pool
         pool[:-NU] = self.past.ravel()
@@ -238,6 +244,47 @@ class MpcController:
         self.cold = False
         self.previous_cost = result.cost_total
         return result
+
+    def account_delivered(self, excitation, tolerance=5e-3):
+        """Take what the last command became on its way to the muscles as the command sent.
+
+        Between the controller and the muscles the stimulator bridge limits how fast a
+        channel may rise (its rate limits, in pulse width and current per update) and
+        quantises the pulses; what the muscles received (the delivered stimulation through
+        the recruitment curves, :func:`fes_model.recruitment.stimulation_to_excitation`)
+        can then be less than the command. The delay buffer and the activation estimate are
+        what the predictions start from, so they must hold what was delivered: the last push
+        to the past is redone with ``excitation``. After a stall the resumed controller's
+        first commands jump and meet the rate limits; predicting from the commands instead
+        of what was delivered made the loop chase a flexor it believed active (the stall
+        benchmark, README).
+
+        Parameters
+        ----------
+        excitation : array_like (4,)
+            Excitation delivered in response to the last command (after every limit).
+        tolerance : float
+            A difference up to this on every muscle changes nothing (the pulses are whole
+            microseconds: 1 us is 0.003 of excitation on the shipped recruitment curves).
+
+        Returns
+        -------
+        bool
+            Whether the estimate changed (False: nothing pushed yet, the same command, or a
+            malformed value, which is ignored).
+        """
+        delivered = np.asarray(excitation, dtype=float).reshape(-1)
+        if (self._last_push is None or delivered.shape != (NU,)
+                or not np.all(np.isfinite(delivered))):
+            return False
+        delivered = np.clip(delivered, 0.0, 1.0)
+        activation, past, x_mech, w0, w1, command = self._last_push
+        if np.max(np.abs(delivered - command)) <= tolerance:
+            return False
+        self.activation_state = activation.copy()
+        self.past = past.copy()
+        self._advance(x_mech, w0, w1, delivered)
+        return True
 
     def elapse(self, n_steps, x_mech, w0, w1, hold_steps=0):
         """Account for ``n_steps`` control steps that passed without a new command.

@@ -36,6 +36,15 @@ log line (throttled per kind) and in the next diagnostics (``STATUS_BAD_STATE``,
 the plan and start cold at the new time (``STATUS_TIME_JUMP``) instead of "elapsing" every
 control step in between.
 
+What was delivered: the controller subscribes to the bridge's delivered stimulation
+(``/fes/stimulation/delivered``). When one answers its last command (the same stamp), the
+excitation the muscles received (the pulses through the subject's recruitment curves) replaces
+that command in the delay buffer and the activation estimate
+(:meth:`fes_controller.controller.MpcController.account_delivered`): the bridge's rate limits
+cut a command that jumps (after a stall, the resumed controller's first commands), and
+predicting from the command instead made the loop chase a muscle it believed active
+(``use_delivered_stimulation``; without a bridge nothing arrives and nothing changes).
+
 Start of a trial: the first window of a playback may arrive ahead of its stamp (the gait
 player's ``lead_in_s``); the plant holds the leg until that stamp. Until the leg state reaches
 it the controller commands zero and solves the first problem once ahead of time
@@ -53,8 +62,9 @@ from fes_model.input_bounds import BOUND_DESCRIPTIONS, InputBounds
 from fes_model.preview import (gait_reference_window, GaitPreviewBuffer, NEW_TIMELINE,
                                OLDER_IGNORED, stamp_s)
 from fes_model.profile import load_profile, ProfileError
+from fes_model.recruitment import stimulation_to_excitation
 from fes_msgs.msg import (ControllerDiagnostics, ExcitationPlan, GaitReference, LegState,
-                          MuscleExcitation)
+                          MuscleExcitation, StimulationCommand)
 from fes_common import qos, topics
 from fes_common.node_main import (run_node_main, spin_events_until_stopped,
                                   use_sim_time_change_refused)
@@ -190,6 +200,11 @@ class ControllerNode(Node):
                         'from its stamp when it came ahead) stops commanding (zero '
                         'excitation), s',
             floating_point_range=_float_range(0.01, 60.0), read_only=True))
+        d('use_delivered_stimulation', True, ParameterDescriptor(
+            description='Take the excitation the bridge delivered for the last command (its '
+                        'delivered stimulation through the recruitment curves) as the command '
+                        'sent, in the delay buffer and the activation estimate',
+            read_only=True))
         d('plan_hold_max_s', 0.2, ParameterDescriptor(
             description='Plan hold of the receivers (the bridge, the plant: their '
                         'plan_hold_max_s): steps missed after a stall are accounted with the '
@@ -209,7 +224,8 @@ class ControllerNode(Node):
             max_consecutive_failures=p('max_consecutive_failures').value)
         try:
             settings.validate()
-            self.core = MpcController(LegModel(load_profile(profile_name)), settings)
+            self._profile = load_profile(profile_name)
+            self.core = MpcController(LegModel(self._profile), settings)
             self.bounds = InputBounds(**{name: p(name).value for name in BOUND_DESCRIPTIONS})
         except (ControllerConfigError, ProfileError, FileNotFoundError, ValueError) as exc:
             raise SystemExit(f'controller: {exc}') from exc
@@ -277,6 +293,13 @@ class ControllerNode(Node):
         self._ref_sub = self.create_subscription(GaitReference, topics.GAIT_REFERENCE,
                                                  lambda m: self._guarded(self._on_ref, m),
                                                  qos.REFERENCE_QOS, callback_group=inputs)
+        # The stamp of the leg state of the last command pushed to the core's past, (s, ns).
+        self._pushed_stamp = None
+        self.delivered_corrections = 0
+        if bool(p('use_delivered_stimulation').value):
+            self.create_subscription(StimulationCommand, topics.STIMULATION_DELIVERED,
+                                     lambda m: self._guarded(self._on_delivered, m),
+                                     qos.COMMAND_QOS, callback_group=inputs)
         self.add_on_set_parameters_callback(self._on_params)
         self.period_s = 1.0 / float(p('control_rate_hz').value)
         # The timers run on the steady clock: use_sim_time without /clock (or a clock that
@@ -379,6 +402,19 @@ class ControllerNode(Node):
         """
         return (time.monotonic() - self._last_step_s > 3.0 * self.period_s
                 and now - stamp > self.settings.step_s)
+
+    def _on_delivered(self, msg):
+        """Account the delivered stimulation answering the last command (see the module doc)."""
+        stamp = (msg.header.stamp.sec, msg.header.stamp.nanosec)
+        if self._pushed_stamp is None or stamp != self._pushed_stamp:
+            return  # a stop, a plan row, or an answer to an older command
+        excitation, problems = stimulation_to_excitation(msg, self._profile)
+        if problems:
+            self._log.log('delivered', f'delivered stimulation not accounted: '
+                          f'{"; ".join(problems)}')
+            return
+        if self.core.account_delivered(excitation):
+            self.delivered_corrections += 1
 
     def _reference_problem(self, msg, window):
         """Return why an otherwise well-formed window cannot be used, or None."""
@@ -490,6 +526,7 @@ class ControllerNode(Node):
         """Command zero without solving (stale state, no reference, no clock)."""
         x = np.zeros(4) if leg is None else self._x_mech(leg, 0.0)
         step = self.core.hold_zero(x, self._last_w[0], self._last_w[1], status, text)
+        self._pushed_stamp = self._stamp_of(leg)
         self._slot = None
         self._last_command = np.zeros(4)
         self._publish(step.excitation, leg, step.status, step.status_text)
@@ -605,6 +642,7 @@ class ControllerNode(Node):
                     self.core.reset()
         self._slot = slot
         step = self.core.step(x, w, r[1:], norms, r[0])
+        self._pushed_stamp = self._stamp_of(leg)
         self._last_command = np.asarray(step.excitation, dtype=float).copy()
         status, text = self._with_problems(step.status, step.status_text, jump, state_problem,
                                            ref_problem)
@@ -624,6 +662,13 @@ class ControllerNode(Node):
             if problem is not None:
                 return (code if status == STATUS_OK else status), f'{problem}; {text}'
         return status, text
+
+    def _stamp_of(self, leg):
+        """Return the stamp a command computed from ``leg`` is published with, (s, ns)."""
+        if leg is not None:
+            return (leg.header.stamp.sec, leg.header.stamp.nanosec)
+        now = self.get_clock().now().to_msg()
+        return (now.sec, now.nanosec)
 
     @staticmethod
     def _x_mech(leg, trunk_velocity):

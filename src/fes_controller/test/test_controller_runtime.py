@@ -116,6 +116,45 @@ def test_the_plan_sent_starts_with_the_command_and_elapse_replays_what_was_held(
     assert ctrl.hold_zero(x, np.zeros(8), np.zeros(8)).plan is None
 
 
+def test_what_was_delivered_replaces_the_last_command_in_the_past(standin_model):
+    # The bridge cut the last command to zero (a rate limit at an onset): after
+    # account_delivered the delay buffer, and from it the activation estimate, are those of a
+    # controller that pushed zero at that step instead (hold_zero: zero from the same state
+    # and inputs); a third one that was not told keeps the command and its estimate departs.
+    settings = MpcSettings(horizon_steps=8, compile_c=False)
+    cut, held, untold = (MpcController(standin_model, settings) for _ in range(3))
+    x = np.array([0.1, 0.0, 0.5, 0.0])
+    assert not cut.account_delivered(np.zeros(4)), 'nothing was pushed yet'
+    for k in range(4):
+        w, ref = _inputs(8, k)
+        step = cut.step(x, w, ref[1:], (0.4, 0.9))
+        untold.step(x, w, ref[1:], (0.4, 0.9))
+        if k < 3:
+            held.step(x, w, ref[1:], (0.4, 0.9))
+        else:
+            held.hold_zero(x, w[0], w[1])
+    assert np.any(step.excitation > 0.02), 'the test needs a non-zero command to cut'
+    # The same command (within the tolerance of whole microseconds) changes nothing, nor does
+    # a malformed value.
+    assert not cut.account_delivered(step.excitation + 1e-3)
+    assert not cut.account_delivered([np.nan, 0.0, 0.0, 0.0])
+    assert not cut.account_delivered([0.1, 0.2])
+    np.testing.assert_array_equal(cut.past[:, -1], step.excitation)
+    assert cut.account_delivered(np.zeros(4))
+    np.testing.assert_array_equal(cut.past, held.past)
+    np.testing.assert_allclose(cut.activation_state, held.activation_state, atol=1e-15)
+    # The corrected push is what the next missed steps hold (elapse: the last command), and
+    # the estimate follows what was delivered.
+    for ctrl in (cut, held, untold):
+        ctrl.elapse(2, x, np.zeros(8), np.zeros(8), hold_steps=0)
+    assert np.all(cut.past[:, -3:] == 0.0)
+    np.testing.assert_allclose(cut.activation_state, held.activation_state, atol=1e-15)
+    assert not np.allclose(untold.activation_state, held.activation_state, atol=1e-6)
+    # Values beyond [0, 1] are clipped as any command is.
+    assert cut.account_delivered([2.0, -1.0, 0.5, 0.5])
+    np.testing.assert_array_equal(cut.past[:, -1], [1.0, 0.0, 0.5, 0.5])
+
+
 def test_activation_estimate_follows_the_model_step_response(standin_model):
     # With a constant command the open-loop estimate approaches it like the model's 2nd-order
     # critically damped response delayed by the muscle's delay (30 ms: 1.5 steps, the RK4

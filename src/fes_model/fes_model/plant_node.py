@@ -131,7 +131,7 @@ from builtin_interfaces.msg import Time
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
-from fes_model.conventions import JOINT_NAMES, NUM_MUSCLES
+from fes_model.conventions import JOINT_NAMES
 from fes_model.dynamics import carry_point_with_shank
 from fes_model.gait import NW
 from fes_model.input_bounds import BOUND_DESCRIPTIONS, InputBounds
@@ -139,7 +139,7 @@ from fes_model.plant import PlannedInput, Plant, RealTimePacer, StaleInputPolicy
 from fes_model.preview import (gait_reference_window, GaitPreviewBuffer, NEW_TIMELINE,
                                OLDER_IGNORED, stamp_s, WINDOWS_FOR_NEW_TIMELINE)
 from fes_model.profile import ProfileError, load_profile
-from fes_model.recruitment import excitation_from_stimulation
+from fes_model.recruitment import stimulation_to_excitation
 
 INPUT_MODES = ('excitation', 'stimulation')
 # Gait previews kept (2.5 s at 100 Hz): the plant's gait time may run behind the newest window
@@ -226,27 +226,6 @@ def stimulation_problem(msg, max_pulse_width_us, max_current_ma, max_frequency_h
                     f'{int(msg.channel[i]) if i < len(msg.channel) else i}, outside [0, '
                     f'{bound_name} = {bound:g}]')
     return None  # pragma: no cover - one of the checks above failed
-
-
-def stimulation_to_excitation(msg, profile):
-    """Excitation per muscle from a fes_msgs/StimulationCommand (recruitment curves).
-
-    Returns ``(excitation(4), problems)`` where ``problems`` lists channels that were ignored.
-    Muscles no channel drives get 0.
-    """
-    u = np.zeros(NUM_MUSCLES)
-    problems = []
-    for i in range(len(msg.muscle)):
-        muscle = int(msg.muscle[i])
-        if muscle >= NUM_MUSCLES:
-            problems.append(f'channel {msg.channel[i]} drives muscle index {muscle} '
-                            f'(valid 0-{NUM_MUSCLES - 1}); ignored')
-            continue
-        value = excitation_from_stimulation(float(msg.pulse_width_us[i]),
-                                            float(msg.current_ma[i]), float(msg.frequency_hz),
-                                            profile.muscles[muscle].recruitment)
-        u[muscle] = max(u[muscle], value)
-    return u, problems
 
 
 class PlantNode(Node):

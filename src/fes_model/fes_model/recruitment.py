@@ -134,3 +134,29 @@ def _stimulation_of_one(u, cal):
 def calibrated_frequency_hz(calibration):
     """Stimulation frequency of the calibration(s), Hz (one value per calibration)."""
     return np.array([c.frequency_hz for c in _calibrations(calibration)])
+
+
+def stimulation_to_excitation(msg, profile):
+    """Excitation per muscle from a fes_msgs/StimulationCommand (recruitment curves).
+
+    What the muscles receive from the delivered stimulation: the plant's input in stimulation
+    mode, and the controller's record of what its command became after the bridge's limits.
+    ``msg`` needs ``muscle``, ``channel``, ``pulse_width_us``, ``current_ma`` and
+    ``frequency_hz`` (any object with them); ``profile`` is a SubjectProfile.
+
+    Returns ``(excitation(4), problems)`` where ``problems`` lists channels that were ignored.
+    Muscles no channel drives get 0.
+    """
+    u = np.zeros(NUM_MUSCLES)
+    problems = []
+    for i in range(len(msg.muscle)):
+        muscle = int(msg.muscle[i])
+        if muscle >= NUM_MUSCLES:
+            problems.append(f'channel {msg.channel[i]} drives muscle index {muscle} '
+                            f'(valid 0-{NUM_MUSCLES - 1}); ignored')
+            continue
+        value = excitation_from_stimulation(float(msg.pulse_width_us[i]),
+                                            float(msg.current_ma[i]), float(msg.frequency_hz),
+                                            profile.muscles[muscle].recruitment)
+        u[muscle] = max(u[muscle], value)
+    return u, problems

@@ -17,10 +17,9 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
 from fes_model.plant import Plant
-from fes_model.plant_node import gait_reference_to_w, gait_sample_to_w, \
-    stimulation_to_excitation
+from fes_model.plant_node import gait_reference_to_w, gait_sample_to_w
 from fes_model.profile import load_profile
-from fes_model.recruitment import stimulation_from_excitation
+from fes_model.recruitment import stimulation_from_excitation, stimulation_to_excitation
 
 
 @pytest.fixture
