@@ -9,9 +9,13 @@ no frame and *late* when its frame left after the next command was due; both are
 the same time with no bridge, the wake-ups later than a period: the machine's floor under the
 bridge's figure. A pause of a few milliseconds makes the commands due during it late, and the
 next few while the schedule catches up (each takes 0.1-0.3 ms).
+``bridge_dropped_frames_1khz_one_cpu``: the 1 kHz run again with the process on one CPU (its
+transport threads inherit it), so the command, the transport's reader and the device model
+hand over on one CPU (``_on_one_cpu``).
 """
 
 import gc
+import os
 import time
 
 from fes_common.realtime import (LOOP_NICENESS, LOOP_RT_PRIORITY, loop_priority,
@@ -51,6 +55,23 @@ def _host_late_wakeups(rate_hz, duration_s):
         if time.monotonic_ns() > due + period_ns:
             late += 1
     return late
+
+
+def _on_one_cpu(run):
+    """Return ``run()`` with this thread, and the threads it starts, on one CPU (then undone).
+
+    The bridge's transport threads (reader, watch) are started by ``configure`` and inherit
+    the affinity: the caller, the reader and the device model's answers then hand over on one
+    CPU instead of waking one another across the two.
+    """
+    if not hasattr(os, 'sched_setaffinity'):
+        return run()
+    before = os.sched_getaffinity(0)
+    os.sched_setaffinity(0, {max(before)})
+    try:
+        return run()
+    finally:
+        os.sched_setaffinity(0, before)
 
 
 def _run(rate_hz, duration_s):
@@ -113,12 +134,14 @@ def run_benchmarks(quick=False) -> dict:
         lat50, bad50 = _run(50.0, 2.0 if quick else 10.0)
         _, bad1k = _run(1000.0, 0.5 if quick else 3.0)
         host1k = _host_late_wakeups(1000.0, 0.5 if quick else 3.0)
+        one_cpu = _on_one_cpu(lambda: _run(1000.0, 0.5 if quick else 3.0)[1])
     return {
         'bridge_latency_p50_ms': {'value': float(np.percentile(lat50, 50)), 'unit': 'ms'},
         'bridge_latency_p99_ms': {'value': float(np.percentile(lat50, 99)), 'unit': 'ms'},
         'bridge_dropped_frames_50hz': {'value': float(bad50), 'unit': 'frames'},
         'bridge_dropped_frames_1khz': {'value': float(bad1k), 'unit': 'frames'},
         'host_late_wakeups_1khz': {'value': float(host1k), 'unit': 'wake-ups'},
+        'bridge_dropped_frames_1khz_one_cpu': {'value': float(one_cpu), 'unit': 'frames'},
     }
 
 
