@@ -7,9 +7,9 @@ the trial and continued with SIGCONT:
 
 - 150 ms and 300 ms in stance: the bridge plays the plan sent with the last command
   (``plan_hold_max_s``), so the dead-man never trips, a plan row is delivered every step of the
-  stall and the loop resumes after it; after 150 ms the leg does not collapse either (RMS within
+  stall and the loop resumes after it; the leg does not collapse either (RMS within
   COLLAPSE_MARGIN_DEG of an unstalled run: a collapse through mid-stance costs the knee
-  30-40 deg; see COLLAPSE_ASSERTED_UP_TO_S for 300 ms). The issue's 1 deg criterion is proven
+  30-40 deg; COLLAPSE_ASSERTED_UP_TO_S). The issue's 1 deg criterion is proven
   where it is deterministic, offline with the same plant, controller and plan hold
   (``src/fes_controller/test/test_controller_offline.py``: within 1 deg with the plan, 3-8 deg
   worse without it); across processes unstalled runs alone spread over 4.6-7.2 deg knee RMS on
@@ -34,11 +34,12 @@ import rclpy
 #: offline: 38-47 deg against 5.6).
 COLLAPSE_MARGIN_DEG = 15.0
 #: Stalls up to this long must not collapse the leg across processes, s. A 300 ms stall from
-#: 0.22 s holds offline (within 1 deg), but across processes it ended +2 to +11 deg in the
-#: benchmark runs and once collapsed (+19.5 deg, 1 of 3 whole-suite runs on the final code of
-#: 2026-12-15): open loop through early stance is marginal there, which is the open stall
-#: question of issue 16 (README), not the plan hold; its test asserts the mechanism only.
-COLLAPSE_ASSERTED_UP_TO_S = 0.15
+#: 0.22 s holds offline (within 1 deg); across processes it ended +2 to +11 deg and once
+#: collapsed (+19.5 deg) while the controller took its commands for delivered: after the
+#: stall the bridge's rate limits cut its first commands and it chased a flexor it believed
+#: active. With the delivered stimulation accounted (fes_controller account_delivered) ten
+#: runs ended +0.6 to +2.1 deg (one +4.0).
+COLLAPSE_ASSERTED_UP_TO_S = 0.3
 #: Delivery after the stop is seen this much later than the bridge decides it (its 5 ms tick,
 #: the recorder's reception on a loaded machine), s.
 DELIVERY_SLACK_S = 0.06
