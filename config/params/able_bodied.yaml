@@ -45,8 +45,8 @@ controller:
     state_timeout_s: 0.1         # s
     plan_hold_max_s: 0.3         # s, the bridge's (and plant's) plan hold: missed steps after a
                                  # stall are accounted with the plan rows they played
-    use_delivered_stimulation: true  # the bridge's delivered answer to the last command (after
-                                     # its rate limits) replaces it in the delay buffer
+    use_delivered_stimulation: true  # what the bridge delivered when its limits changed the last
+                                     # command (/fes/stimulation/limited) replaces it
 
 stimulator_bridge:
   ros__parameters:

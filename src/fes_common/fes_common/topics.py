@@ -20,6 +20,9 @@ EXCITATION_PLAN = '/fes/excitation_plan'
 CONTROLLER_DIAGNOSTICS = '/fes/controller/diagnostics'
 # Stimulation actually delivered (fes_msgs/StimulationCommand), published by the bridge.
 STIMULATION_DELIVERED = '/fes/stimulation/delivered'
+# The same message again when the bridge's limits changed what was commanded (rate limits,
+# ceilings); the controller takes it as what its command became.
+STIMULATION_LIMITED = '/fes/stimulation/limited'
 # Stimulator status (fes_msgs/StimulatorStatus).
 STIMULATOR_STATUS = '/fes/stimulator/status'
 # Every frame on the stimulator wire (fes_msgs/StimulatorFrame).

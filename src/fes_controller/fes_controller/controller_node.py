@@ -36,10 +36,12 @@ log line (throttled per kind) and in the next diagnostics (``STATUS_BAD_STATE``,
 the plan and start cold at the new time (``STATUS_TIME_JUMP``) instead of "elapsing" every
 control step in between.
 
-What was delivered: the controller subscribes to the bridge's delivered stimulation
-(``/fes/stimulation/delivered``). When one answers its last command (the same stamp), the
-excitation the muscles received (the pulses through the subject's recruitment curves) replaces
-that command in the delay buffer and the activation estimate
+What was delivered: the controller subscribes to ``/fes/stimulation/limited``, where the
+bridge repeats its delivered stimulation when its limits changed the command (nothing on the
+steady path: a message per step to the controller cost the loop 0.1-0.3 ms p50 on 2 cores).
+When one answers its last command (the same stamp), the excitation the muscles received (the
+pulses through the subject's recruitment curves) replaces that command in the delay buffer and
+the activation estimate
 (:meth:`fes_controller.controller.MpcController.account_delivered`): the bridge's rate limits
 cut a command that jumps (after a stall, the resumed controller's first commands), and
 predicting from the command instead made the loop chase a muscle it believed active
@@ -201,9 +203,10 @@ class ControllerNode(Node):
                         'excitation), s',
             floating_point_range=_float_range(0.01, 60.0), read_only=True))
         d('use_delivered_stimulation', True, ParameterDescriptor(
-            description='Take the excitation the bridge delivered for the last command (its '
-                        'delivered stimulation through the recruitment curves) as the command '
-                        'sent, in the delay buffer and the activation estimate',
+            description='Take the excitation the bridge delivered for the last command when '
+                        'its limits changed it (/fes/stimulation/limited, through the '
+                        'recruitment curves) as the command sent, in the delay buffer and the '
+                        'activation estimate',
             read_only=True))
         d('plan_hold_max_s', 0.2, ParameterDescriptor(
             description='Plan hold of the receivers (the bridge, the plant: their '
@@ -297,7 +300,7 @@ class ControllerNode(Node):
         self._pushed_stamp = None
         self.delivered_corrections = 0
         if bool(p('use_delivered_stimulation').value):
-            self.create_subscription(StimulationCommand, topics.STIMULATION_DELIVERED,
+            self.create_subscription(StimulationCommand, topics.STIMULATION_LIMITED,
                                      lambda m: self._guarded(self._on_delivered, m),
                                      qos.COMMAND_QOS, callback_group=inputs)
         self.add_on_set_parameters_callback(self._on_params)

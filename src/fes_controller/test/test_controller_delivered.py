@@ -2,7 +2,7 @@
 
 The node runs in this process on a private ROS domain; a probe node plays the gait player and
 the plant (100 Hz) and answers one command as the stimulator bridge would, on
-``/fes/stimulation/delivered`` with the command's stamp: cut to zero by a rate limit, then as
+``/fes/stimulation/limited`` with the command's stamp: cut to zero by a rate limit, then as
 commanded (the exact pulses of the recruitment curves), then for another stamp.
 """
 
@@ -76,7 +76,7 @@ class _Rig:
         self.ref_pub = self.probe.create_publisher(GaitReference, topics.GAIT_REFERENCE,
                                                    qos.REFERENCE_QOS)
         self.delivered_pub = self.probe.create_publisher(
-            StimulationCommand, topics.STIMULATION_DELIVERED, qos.COMMAND_QOS)
+            StimulationCommand, topics.STIMULATION_LIMITED, qos.COMMAND_QOS)
         self.executor = SingleThreadedExecutor()
         self.executor.add_node(self.node)
         self.executor.add_node(self.probe)

@@ -169,6 +169,10 @@ class StimulatorBridgeNode(Node):
         self.pub_delivered = self.create_publisher(StimulationCommand,
                                                    topics.STIMULATION_DELIVERED,
                                                    qos.COMMAND_QOS)
+        # Only when the limits changed a command: the controller's record of what it became
+        # (no message, and no work in the controller, on the loop's steady path).
+        self.pub_limited = self.create_publisher(StimulationCommand,
+                                                 topics.STIMULATION_LIMITED, qos.COMMAND_QOS)
         # One message refilled per command (publish serialises it at once); its configuration
         # fields are set again when the configuration changes (configure).
         self._delivered_msg = StimulationCommand()
@@ -539,6 +543,8 @@ class StimulatorBridgeNode(Node):
                                                         stamp_ns=_stamp_ns(msg.header.stamp))
         # What was delivered first (the plant and the loop wait for it), the wire log after.
         self._publish_delivered(delivered, msg.header.stamp)
+        if delivered is not None and delivered.limited:
+            self.pub_limited.publish(self._delivered_msg)
         self._drain_frames()
         if reason and (self.core.gate.fault, self.core.gate.latched_fault) != before:
             self.get_logger().warning(reason)

@@ -156,14 +156,25 @@ class BridgeConfig:
         return pws, curs
 
 
+#: Pulses go out in whole microseconds and milliamperes: a delivered value this far from the
+#: mapped one is the wire's rounding, not a limit.
+WIRE_RESOLUTION = 1.0
+
+
 @dataclass
 class Delivered:
-    """Stimulation actually sent (or zero after a stop), per bridge channel."""
+    """Stimulation actually sent (or zero after a stop), per bridge channel.
+
+    ``limited``: a command (or plan row) whose pulses the safety gate changed by more than the
+    wire's resolution (1 us, 1 mA): a rate limit, a ceiling. The command's sender then did not
+    get what it asked for (the bridge node says so on ``/fes/stimulation/limited``).
+    """
 
     pulse_width_us: List[int]
     current_ma: List[int]
     excitation: List[float]
     monotonic_ns: int
+    limited: bool = False
 
 
 @dataclass
@@ -376,8 +387,11 @@ class BridgeCore:
             if not self._send(pulses):
                 return self._zero(), self.gate.fault_reason
             self.last_excitation = [float(excitation[m]) for m in self.config.channel_muscles]
+            limited = (any(abs(d - r) > WIRE_RESOLUTION for d, r in zip(self.delivered_pw, pws))
+                       or any(abs(d - r) > WIRE_RESOLUTION
+                              for d, r in zip(self.delivered_cur, curs)))
             return Delivered(list(self.delivered_pw), list(self.delivered_cur),
-                             list(self.last_excitation), time.monotonic_ns()), None
+                             list(self.last_excitation), time.monotonic_ns(), limited), None
 
     def check_transport(self) -> Optional[Delivered]:
         """Latch an asynchronous transport fault (device error, lost device) and stop."""

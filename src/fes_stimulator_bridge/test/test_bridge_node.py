@@ -9,7 +9,7 @@ import signal
 import subprocess
 
 from fes_common import qos, topics
-from fes_msgs.msg import MuscleExcitation, StimulatorStatus
+from fes_msgs.msg import MuscleExcitation, StimulationCommand, StimulatorStatus
 from fes_stimulator_bridge import bridge_node, safety
 import pytest
 import rclpy
@@ -172,3 +172,40 @@ def test_commands_skip_the_graph_query_only_while_the_source_is_verified(
     finally:
         intruder.destroy_publisher(pub)
         intruder.destroy_node()
+
+
+def test_a_limited_command_is_repeated_on_the_limited_topic_only_then(
+        make_bridge, peer, executor, spin_until):
+    """A command the rate limits cut goes out on /fes/stimulation/limited as delivered, same stamp.
+
+    The controller takes it as what its command became; a command delivered as asked (the
+    steady path) sends nothing there.
+    """
+    limited = []
+    peer.node.create_subscription(StimulationCommand, topics.STIMULATION_LIMITED,
+                                  limited.append, qos.COMMAND_QOS)
+    node = make_bridge()
+    executor.add_node(node)
+    assert node.trigger_configure() == TransitionCallbackReturn.SUCCESS
+    assert node.trigger_activate() == TransitionCallbackReturn.SUCCESS
+    assert spin_until(executor, lambda: peer.pub.get_subscription_count() > 0
+                      and node.pub_limited.get_subscription_count() > 0)
+    # An onset to 0.5 everywhere is one rate step: limited, with the command's stamp.
+    msg = MuscleExcitation(excitation=[0.5] * 4)
+    msg.header.stamp.sec, msg.header.stamp.nanosec = 12, 345
+    peer.pub.publish(msg)
+
+    def answer():
+        return [d for d in peer.delivered if (d.header.stamp.sec, d.header.stamp.nanosec)
+                == (12, 345)]
+    assert spin_until(executor, lambda: limited and answer(), 2.0)
+    first = limited[0]
+    assert (first.header.stamp.sec, first.header.stamp.nanosec) == (12, 345)
+    assert list(first.pulse_width_us) == list(answer()[0].pulse_width_us)
+    assert 0.0 < max(first.pulse_width_us) < 205.0   # u = 0.5 is 205 us on the shipped curves
+    # Zero is delivered as asked: nothing more on the limited topic.
+    count, delivered = len(limited), len(peer.delivered)
+    peer.send([0.0] * 4)
+    assert spin_until(executor, lambda: len(peer.delivered) > delivered, 2.0)
+    spin_until(executor, lambda: len(limited) > count, 0.3)
+    assert len(limited) == count

@@ -75,6 +75,24 @@ def test_mapping_is_the_recruitment_inverse_after_ramp():
     assert wire.frames[-1][0] == (0, 205, 60)
 
 
+def test_delivered_says_when_the_limits_changed_the_command():
+    # The controller accounts what its command became only when it was limited (the bridge
+    # node repeats such a Delivered on /fes/stimulation/limited).
+    bc, wire = make_core()
+    delivered, _ = bc.handle_excitation([0.5, 0.0, 0.0, 0.0], now_s=0.0)
+    assert delivered.limited, 'an onset to 205 us is one rate step (100 us)'
+    assert delivered.pulse_width_us[0] == 100
+    for k in range(1, 20):
+        delivered, _ = bc.handle_excitation([0.5, 0.0, 0.0, 0.0], now_s=0.02 * k)
+    assert delivered.pulse_width_us[0] == 205 and not delivered.limited
+    # Rounding to whole us and mA is not a limit (u = 0.3 maps to 147 us).
+    delivered, _ = bc.handle_excitation([0.3, 0.0, 0.0, 0.0], now_s=0.42)
+    assert delivered.pulse_width_us[0] == 147 and not delivered.limited
+    # A decrease is immediate, and zero is what was asked.
+    delivered, _ = bc.handle_excitation([0.0, 0.0, 0.0, 0.0], now_s=0.44)
+    assert delivered.pulse_width_us == [0] * 4 and not delivered.limited
+
+
 @pytest.mark.parametrize('bad,word', [
     ([math.nan, 0, 0, 0], 'not finite'), ([math.inf, 0, 0, 0], 'not finite'),
     ([1.5, 0, 0, 0], 'outside'), ([-0.1, 0, 0, 0], 'outside'), ([0.1, 0.1, 0.1], 'exactly 4'),
