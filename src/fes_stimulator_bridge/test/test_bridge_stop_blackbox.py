@@ -616,7 +616,9 @@ def test_a_late_command_plays_the_plan_then_the_dead_man_stops(serial_protocol, 
     during = [w for (t, _), w in zip(played, widths) if w > 0]
     assert len(set(during)) >= 5, widths                          # plan rows, one by one
     assert during == sorted(during, reverse=True) and max(during) < 350
-    assert all(t <= last + PLAN_HOLD_S + SLACK_S for (t, _), w in zip(played, widths) if w > 0)
+    lit = [(round(t - last, 3), w) for (t, _), w in zip(played, widths) if w > 0]
+    print('non-zero updates after the last command (s after it, us):', lit)
+    assert all(t <= PLAN_HOLD_S + SLACK_S for t, _ in lit), lit
     off = bridge.emu.last_off_s()
     assert off is not None and off - last <= PLAN_HOLD_S + DEADMAN_S + SLACK_S, off - last
     bridge.assert_off_from(last + PLAN_HOLD_S + DEADMAN_S + SLACK_S)
