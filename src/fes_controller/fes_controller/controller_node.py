@@ -296,7 +296,8 @@ class ControllerNode(Node):
         self._ref_sub = self.create_subscription(GaitReference, topics.GAIT_REFERENCE,
                                                  lambda m: self._guarded(self._on_ref, m),
                                                  qos.REFERENCE_QOS, callback_group=inputs)
-        # The stamp of the leg state of the last command pushed to the core's past, (s, ns).
+        # The stamp of the leg state of the last command pushed to the core's past, (s, ns);
+        # None when that command had no leg state.
         self._pushed_stamp = None
         self.delivered_corrections = 0
         if bool(p('use_delivered_stimulation').value):
@@ -666,12 +667,14 @@ class ControllerNode(Node):
                 return (code if status == STATUS_OK else status), f'{problem}; {text}'
         return status, text
 
-    def _stamp_of(self, leg):
-        """Return the stamp a command computed from ``leg`` is published with, (s, ns)."""
-        if leg is not None:
-            return (leg.header.stamp.sec, leg.header.stamp.nanosec)
-        now = self.get_clock().now().to_msg()
-        return (now.sec, now.nanosec)
+    @staticmethod
+    def _stamp_of(leg):
+        """Return the stamp of ``leg`` as (s, ns), the one its command is published with.
+
+        None without a leg state: that zero command is stamped with the time of its publish,
+        and there is nothing of it for the bridge's limits to cut.
+        """
+        return None if leg is None else (leg.header.stamp.sec, leg.header.stamp.nanosec)
 
     @staticmethod
     def _x_mech(leg, trunk_velocity):
