@@ -37,8 +37,8 @@ COLLAPSE_MARGIN_DEG = 15.0
 #: 0.22 s holds offline (within 1 deg); across processes it ended +2 to +11 deg and once
 #: collapsed (+19.5 deg) while the controller took its commands for delivered: after the
 #: stall the bridge's rate limits cut its first commands and it chased a flexor it believed
-#: active. With the delivered stimulation accounted (fes_controller account_delivered) ten
-#: runs ended +0.6 to +2.1 deg (one +4.0).
+#: active. With what was delivered accounted (fes_controller account_delivered) fifteen runs
+#: across processes ended -0.5 to +3.7 deg, median +1.2.
 COLLAPSE_ASSERTED_UP_TO_S = 0.3
 #: Delivery after the stop is seen this much later than the bridge decides it (its 5 ms tick,
 #: the recorder's reception on a loaded machine), s.
