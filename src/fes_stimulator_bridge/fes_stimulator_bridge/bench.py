@@ -74,7 +74,14 @@ def _on_one_cpu(run):
         os.sched_setaffinity(0, before)
 
 
-def _run(rate_hz, duration_s):
+#: Packets the bench's stand-in device keeps. A real stimulator's record of what it received is
+#: not in the bridge's process; the mock's default history (4096 packets) would be: at 1 kHz its
+#: objects made a middle-generation pass of the garbage collector last about 1 ms within the
+#: run's 3000 commands, one late frame a real device does not cause.
+BENCH_DEVICE_HISTORY = 64
+
+
+def _run(rate_hz, duration_s, device_history=BENCH_DEVICE_HISTORY):
     frames = []
 
     def on_frame(direction, command, pn, data, t_ns):
@@ -83,7 +90,8 @@ def _run(rate_hz, duration_s):
 
     limits = safety.SafetyLimits([400.0] * 4, [70.0] * 4, [1e6] * 4, [1e6] * 4, 0.5)
     cfg = core.BridgeConfig(limits, (_calibration(),) * 4, frequency_hz=33.0)
-    bridge = core.BridgeCore(cfg, lambda: transport.make_mock_transport(on_frame))
+    bridge = core.BridgeCore(cfg, lambda: transport.make_mock_transport(
+        on_frame, device_history=device_history))
     bridge.configure()
     bridge.activate()
     period_ns = int(1e9 / rate_hz)

@@ -12,12 +12,61 @@ not acknowledged), ``negative_ack`` (acks carry a result code, default busy erro
 ``silent`` (nothing is answered and nothing processed).
 """
 
+import collections
 import random
-from typing import Callable, List, Optional, Tuple
+from typing import Callable, Iterator, List, Optional, Tuple
 
 from fes_stimulator_bridge import sciencemode2 as sm2
 
 FAULTS = ('no_ack', 'negative_ack', 'garbage', 'electrode_error', 'emergency_stop', 'silent')
+
+#: Packets a device model keeps in its ``received`` history (the newest; 80 s of a 50 Hz loop
+#: with its acknowledged keep-alives). Unbounded, the history grew for as long as a mock
+#: bridge ran, and at 1 kHz its objects made the garbage collector's middle generation pass
+#: last about 1 ms within the first 3000 commands (one late frame per run).
+RECEIVED_HISTORY = 4096
+
+
+class ReceivedHistory:
+    """The newest packets a device model received, as ``(time_s, packet)``, and their count.
+
+    Iterates, indexes and measures (``len``) like the list it replaces, over the packets kept;
+    :attr:`count` counts every packet ever appended, so :meth:`since` finds the ones after a
+    moment even when older ones were dropped.
+
+    Parameters
+    ----------
+    maxlen : int
+        Packets kept (>= 1); the oldest is dropped first.
+    """
+
+    def __init__(self, maxlen: int = RECEIVED_HISTORY):
+        if maxlen < 1:
+            raise ValueError(f'a received history keeps at least 1 packet, not {maxlen}')
+        self._items = collections.deque(maxlen=int(maxlen))
+        self.count = 0
+
+    def append(self, item) -> None:
+        """Keep ``item`` (dropping the oldest when full) and count it."""
+        self._items.append(item)
+        self.count += 1
+
+    def since(self, count: int) -> list:
+        """Return the kept items appended after the first ``count`` (oldest first)."""
+        new = self.count - int(count)
+        if new <= 0:
+            return []
+        items = list(self._items)
+        return items[-new:] if new < len(items) else items
+
+    def __iter__(self) -> Iterator:
+        return iter(self._items)
+
+    def __len__(self) -> int:
+        return len(self._items)
+
+    def __getitem__(self, index):
+        return self._items[index]
 
 
 class RehaStim2Device:
@@ -30,9 +79,12 @@ class RehaStim2Device:
     now_s : float
         Initial time, s (the caller passes its monotonic clock to :meth:`receive` and
         :meth:`poll`).
+    history : int
+        Valid packets kept in :attr:`received` (a :class:`ReceivedHistory`), the newest.
     """
 
-    def __init__(self, send: Callable[[bytes], None], now_s: float = 0.0):
+    def __init__(self, send: Callable[[bytes], None], now_s: float = 0.0,
+                 history: int = RECEIVED_HISTORY):
         self._send = send
         self._parser = sm2.FrameParser()
         self.connected = False
@@ -43,7 +95,7 @@ class RehaStim2Device:
         self._last_init_s: Optional[float] = None
         self._own_pn = 0
         self.faults = {}
-        self.received: List[Tuple[float, sm2.Packet]] = []
+        self.received = ReceivedHistory(history)
         self.watchdog_expirations = 0
         self.transfer_errors = 0
 

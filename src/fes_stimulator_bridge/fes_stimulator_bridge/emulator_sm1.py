@@ -23,6 +23,7 @@ import sys
 from typing import Callable, List, Optional, Tuple
 
 from fes_stimulator_bridge import sciencemode1 as sm1
+from fes_stimulator_bridge.device import RECEIVED_HISTORY, ReceivedHistory
 from fes_stimulator_bridge.emulator import (argument_parser, Emulator, parse_arguments,
                                             serve_command_line)
 
@@ -38,9 +39,13 @@ class RehaStimDevice:
         Called with every byte the device sends to the PC.
     now_s : float
         Initial time, s.
+    history : int
+        Valid commands kept in :attr:`received` (a
+        :class:`fes_stimulator_bridge.device.ReceivedHistory`), the newest.
     """
 
-    def __init__(self, send: Callable[[bytes], None], now_s: float = 0.0):
+    def __init__(self, send: Callable[[bytes], None], now_s: float = 0.0,
+                 history: int = RECEIVED_HISTORY):
         self._send = send
         self._parser = sm1.FrameParser()
         self.init: Optional[sm1.InitParams] = None
@@ -48,7 +53,7 @@ class RehaStimDevice:
         self.pulses: List[Tuple[int, int, int]] = []
         self.single_pulses: List[Tuple[float, Tuple[int, int, int]]] = []
         self.faults = {}
-        self.received: List[Tuple[float, sm1.Command]] = []
+        self.received = ReceivedHistory(history)
         self.errors: List[Tuple[float, str]] = []
         self.last_rx_s = now_s
 

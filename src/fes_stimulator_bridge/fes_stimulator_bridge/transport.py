@@ -33,7 +33,7 @@ from typing import Callable, List, Optional, Sequence, Tuple
 
 from fes_stimulator_bridge import safety
 from fes_stimulator_bridge import sciencemode2 as sm2
-from fes_stimulator_bridge.device import RehaStim2Device
+from fes_stimulator_bridge.device import RECEIVED_HISTORY, RehaStim2Device
 
 DIRECTION_TO_DEVICE = 0
 DIRECTION_FROM_DEVICE = 1
@@ -816,13 +816,16 @@ class ScienceMode2Transport(HostTransport):
 
 
 def make_mock_transport(on_frame: Optional[FrameCallback] = None,
+                        device_history: int = RECEIVED_HISTORY,
                         **kwargs) -> ScienceMode2Transport:
     """Build the ``mock`` transport: ScienceMode2 host talking to an in-process device model.
 
     The device is ``transport.link.device`` (inject faults there) and
-    ``transport.link.unplug()`` makes it vanish.
+    ``transport.link.unplug()`` makes it vanish; it keeps the newest ``device_history``
+    packets it received (``device.received``).
     """
-    return ScienceMode2Transport(DeviceLink(), 'mock', on_frame, **kwargs)
+    device = RehaStim2Device(lambda data: None, time.monotonic(), history=device_history)
+    return ScienceMode2Transport(DeviceLink(device), 'mock', on_frame, **kwargs)
 
 
 def make_serial_transport(port: str, on_frame: Optional[FrameCallback] = None,

@@ -274,13 +274,13 @@ def test_stalled_executor_transport_stops_the_device_without_keepalive(
             peer.send([1.0] * 4)
             spin_until(executor, lambda: False, 0.02)
         last = time.monotonic()
-        received_before = len(emu.device.received)
+        received_before = emu.device.received.count
         time.sleep(3.0)                    # the executor stalls: no tick, no callbacks
         off = emu.last_off_s()
         assert off is not None and off - last <= HOST_DEADMAN_S + SLACK_S, emu.output_log
         assert not emu.stimulating_during(last + HOST_DEADMAN_S + SLACK_S, time.monotonic())
         if serial_protocol.transport == 'serial':      # no Watchdog fed the stalled output
-            later = [p.command for _, p in list(emu.device.received)[received_before:]]
+            later = [p.command for _, p in emu.device.received.since(received_before)]
             assert sm2.WATCHDOG not in later, later
         assert node.core.transport.fault().code == safety.FAULT_DEADMAN_TIMEOUT
         spin_until(executor, lambda: False, 0.2)
@@ -539,10 +539,9 @@ def test_unknown_command_without_data_is_a_fault_at_once_and_stops(sciencemode2_
     assert 'UnknownCommand without data' in bridge.status().fault_reason
     off = bridge.emu.last_off_s()
     assert off is not None and off - sent <= SLACK_S, (off - sent)
-    # The reader still reads: an answer the bridge did not ask for is seen (logged) at once.
-    frames = len(bridge.device.received)
+    # The reader survived the frame (no TypeError in its thread) and the device stays off.
     bridge.drive(0.3)
-    assert not bridge.device.stimulating and len(bridge.device.received) >= frames
+    assert not bridge.device.stimulating
     assert 'TypeError' not in bridge.output()
 
 

@@ -13,7 +13,9 @@ from fes_stimulator_bridge import core, safety
 from fes_stimulator_bridge import sciencemode2 as sm2
 from fes_stimulator_bridge import transport as tp
 from fes_stimulator_bridge import transport_sm1 as tp1
-from fes_stimulator_bridge.device import RehaStim2Device
+from fes_stimulator_bridge import sciencemode1 as sm1
+from fes_stimulator_bridge.device import ReceivedHistory, RehaStim2Device
+from fes_stimulator_bridge.emulator_sm1 import RehaStimDevice
 
 CFG = sm2.ChannelListConfig((1, 2, 3, 4), sm2.main_time_code(0.03), sm2.inter_pulse_code(0.008))
 CAL = RecruitmentCalibration('pulse_width', 60.0, 350.0, 60.0, 15.0, 80.0, 300.0, 33.0)
@@ -34,6 +36,28 @@ def test_device_watchdog_stops_stimulation_after_1200_ms():
     dev.poll(1.2201)
     assert not dev.stimulating and dev.watchdog_expirations == 1
     assert sm2.decode(sent[-1]).command == sm2.INIT      # asks to reconnect
+
+
+def test_the_device_models_keep_their_newest_packets_and_count_them_all():
+    """A mock run of any length holds a bounded history; ``since`` finds what came after."""
+    dev = RehaStim2Device(lambda data: None, 0.0, history=8)
+    dev.receive(sm2.init_ack(0), 0.0)
+    dev.receive(sm2.init_channel_list_mode(1, CFG), 0.01)
+    mark = dev.received.count
+    for k in range(20):
+        dev.receive(sm2.start_channel_list_mode((2 + k) & 0xFF, PULSES), 0.02 + 0.02 * k)
+    assert dev.received.count == 22 and len(dev.received) == 8
+    assert [p.packet_number for _, p in dev.received] == list(range(14, 22))
+    assert dev.received[-1][1].packet_number == 21 and dev.received[0][0] == pytest.approx(0.26)
+    assert [p.packet_number for _, p in dev.received.since(mark + 17)] == [19, 20, 21]
+    assert len(dev.received.since(mark)) == 8            # the 20 after it, as far as kept
+    assert dev.received.since(dev.received.count) == []
+    sm1_dev = RehaStimDevice(lambda data: None, 0.0, history=2)
+    for k in range(3):
+        sm1_dev.receive(sm1.stop_channel_list_mode(), 0.1 * k)
+    assert sm1_dev.received.count == 3 and len(sm1_dev.received) == 2
+    with pytest.raises(ValueError, match='at least 1'):
+        ReceivedHistory(0)
 
 
 def test_mock_keepalive_keeps_the_device_alive():
