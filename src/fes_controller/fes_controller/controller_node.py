@@ -3,9 +3,10 @@
 Subscribes to the leg state and the gait reference (with its preview window), publishes
 MuscleExcitation at ``control_rate_hz`` (COMMAND_QOS), its whole plan (ExcitationPlan, same
 stamp, right after it: the plan hold of the bridge and the plant) and ControllerDiagnostics.
-During a trial the first leg state of each control instant (the ``step_s`` grid from the trial
-start, by stamp) is solved on in its own callback, so the state is fresh, the steps regular and
-nothing waits for a hand-off; before the trial, or when the plant falls silent, the timer
+During a trial the first leg state of each control instant (one ``step_s`` after the last
+step's state, by stamp, whatever the phase of the plant's samples: :mod:`fes_controller.instants`)
+is solved on in its own callback, so the state is fresh, the steps regular and nothing waits for
+a hand-off; before the trial, or when the plant falls silent, the timer
 steps. The executor is single-threaded (rclpy's EventsExecutor, see ``run_node_main``): the
 solve (about 1 ms) holds the other callbacks that long. A worker thread cost the hand-off and
 competed with the executor for the GIL (7.6 ms p99 solve inside ROS against 1.5 ms offline,
@@ -83,6 +84,7 @@ from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescr
 from .controller import (MpcController, STATUS_BAD_REFERENCE, STATUS_BAD_STATE,
                          STATUS_NO_CLOCK, STATUS_NO_REFERENCE, STATUS_OK,
                          STATUS_REFERENCE_CONFLICT, STATUS_STALE_STATE, STATUS_TIME_JUMP)
+from .instants import ControlInstants
 from .ocp import ControllerConfigError, MpcSettings
 
 
@@ -251,8 +253,7 @@ class ControllerNode(Node):
         self._preview = GaitPreviewBuffer(max_messages=256)  # 2.5 s of windows at 100 Hz
         self._trial_start_s = None
         self._new_trial = False
-        self._slot = None
-        self._woken_slot = None
+        self._instants = ControlInstants(settings.step_s)
         self._last_state_wake = -np.inf
         self._log = ThrottledLog(self.get_logger(), 1.0)
         self._last_command = np.zeros(4)
@@ -381,16 +382,15 @@ class ControllerNode(Node):
             self._leg = msg
             self._leg_time = time.monotonic()
             self._leg_stamp_s = stamp
+            self._instants.observe(stamp)
             start = self._trial_start_s
             if start is None or stamp < start - 0.5 * self.settings.step_s:
                 return
-            slot = int(round((stamp - start) / self.settings.step_s))
-            if slot == self._woken_slot or self._backlog(stamp, now):
+            if self._backlog(stamp, now) or not self._instants.wakes(stamp):
                 return
-            self._woken_slot = slot
         # The first state of a new control instant starts its step at once (state-triggered:
-        # the state is fresh and the steps fall on the grid); the timer only covers the time
-        # before the trial and a silent plant.
+        # the state is fresh and the steps one step apart, fes_controller.instants); the timer
+        # only covers the time before the trial and a silent plant.
         self._last_state_wake = time.monotonic()
         self._step()
 
@@ -439,7 +439,7 @@ class ControllerNode(Node):
         if before_ns <= 0:
             return  # the first /clock: the clock starts, it does not jump
         with self._lock:
-            if self._slot is not None or self._trial_start_s is not None:
+            if self._instants.served_s is not None or self._trial_start_s is not None:
                 self._clock_jump_s = delta_s
 
     def _on_ref(self, msg):
@@ -531,7 +531,7 @@ class ControllerNode(Node):
         x = np.zeros(4) if leg is None else self._x_mech(leg, 0.0)
         step = self.core.hold_zero(x, self._last_w[0], self._last_w[1], status, text)
         self._pushed_stamp = self._stamp_of(leg)
-        self._slot = None
+        self._instants.reset()
         self._last_command = np.zeros(4)
         self._publish(step.excitation, leg, step.status, step.status_text)
 
@@ -548,7 +548,7 @@ class ControllerNode(Node):
             ref_time = self._ref_time
             clock_jump_s = self._clock_jump_s
         if new_trial:
-            self._slot = None
+            self._instants.reset()
             if not self.core.cold:
                 self.core.reset()  # a new playback: forget the last trial's plan and commands
         now = time.monotonic()
@@ -614,12 +614,11 @@ class ControllerNode(Node):
                           f'waiting for the trial start ({trial_start - leg_stamp:.3f} s)')
             return
         self._last_w = w[:2]
-        # Control instants on the grid of step_s from the trial start, by the leg state's
-        # stamp: the delay buffer and the warm start advance by the steps that really passed.
-        slot = int(round((leg_stamp - (trial_start or 0.0)) / s.step_s))
+        # Control instants one step apart by the leg states' stamps (fes_controller.instants):
+        # the delay buffer and the warm start advance by the steps that really passed.
+        gap = self._instants.steps_since_served(leg_stamp)
         jump = None
-        if self._slot is not None:
-            gap = slot - self._slot
+        if gap is not None:
             if gap == 0:  # this control instant is already served (timer jitter)
                 self._publish(self._last_command, leg, *self._with_problems(
                     STATUS_OK, 'command of this control instant repeated', None,
@@ -644,7 +643,7 @@ class ControllerNode(Node):
                 self._log.log('jump', jump)
                 if not self.core.cold:
                     self.core.reset()
-        self._slot = slot
+        self._instants.serve(leg_stamp)
         step = self.core.step(x, w, r[1:], norms, r[0])
         self._pushed_stamp = self._stamp_of(leg)
         self._last_command = np.asarray(step.excitation, dtype=float).copy()
