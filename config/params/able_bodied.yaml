@@ -34,9 +34,10 @@ controller:
     horizon_steps: 25            # 25 x 20 ms = 0.5 s
     step_s: 0.02                 # s, the stimulation update period
     substeps: 4                  # RK4 substeps per step (5 ms: the model is stiff at 20 ms)
-    # s, command path latency added to the muscle delays in the prediction: leg state received
-    # -> stimulation delivered for it is ~7 ms p50 across processes on a 2-core PC
-    # (loop_latency benchmark); measure it on your set-up (README, Performance).
+    # s, command path latency added to the muscle delays in the prediction: set when leg state ->
+    # stimulation took ~7 ms p50 across processes on a 2-core PC; it takes ~2 ms since issue 16
+    # (loop_latency benchmark), and 0, 2 or 5 ms here gave the same prediction errors in the
+    # loop (README, "The real-time loop"); measure it on your set-up.
     command_latency_s: 0.005
     lambda1: 0.5                 # eq. 8 weights as in the paper
     lambda2: 0.5
