@@ -73,7 +73,7 @@ class ControlInstants:
         return True
 
     def steps_since_served(self, stamp_s: float) -> Optional[int]:
-        """Steps from the last served state to ``stamp_s`` (None before the first one)."""
+        """Return the steps from the last served state to ``stamp_s`` (None before the first)."""
         if self.served_s is None:
             return None
         return int(math.floor((stamp_s - self.served_s) / self.step_s + 0.5))
