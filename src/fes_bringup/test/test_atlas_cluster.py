@@ -110,13 +110,28 @@ class DaskCluster:
         self.file = self.folder / 'scheduler.json'
         self.scheduler = self._start(['scheduler', '--port', '0', '--no-dashboard',
                                       '--scheduler-file', str(self.file)], 'scheduler')
-        deadline = time.monotonic() + 60
-        while not self.file.is_file() and time.monotonic() < deadline:
-            time.sleep(0.1)
-        self.address = json.loads(self.file.read_text())['address']
+        self.address = self._scheduler_address(60.0)
         self.workers = [self._start(['worker', self.address, '--nthreads', '1',
                                      '--no-dashboard'], f'worker{i}') for i in range(n_workers)]
         self._wait_workers(n_workers)
+
+    def _scheduler_address(self, timeout_s):
+        """Read the scheduler's address from its file once the file is whole.
+
+        The scheduler writes the file after creating it: read as soon as it existed, it was
+        once empty (a JSONDecodeError in a whole-suite run), so it is read until it parses.
+        """
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            try:
+                return json.loads(self.file.read_text())['address']
+            except (OSError, ValueError, KeyError):
+                if self.scheduler.poll() is not None:
+                    break
+                time.sleep(0.1)
+        log = (self.folder / 'scheduler.log').read_text()
+        raise AssertionError(f'the dask scheduler wrote no address to {self.file} '
+                             f'(exit code {self.scheduler.poll()}):\n{log}')
 
     def _start(self, args, name):
         log = open(self.folder / f'{name}.log', 'w')
