@@ -10,7 +10,9 @@ steps passed since the last one, from the stamps alone:
   one that is due never takes its place;
 - the sample spacing is the median of the last :data:`SPACING_SAMPLES` positive gaps between
   stamps (one step until two states were seen: half a step then, as rounding decided before);
-- the steps that passed are the gap to the last step's stamp in steps, rounded (half up).
+- the steps that passed are the gap to the last step's stamp in steps, rounded (half up); a
+  state that would not start a step is 0 steps on (the timer, stepping when the plant falls
+  silent, then repeats the instant's command instead of pushing a new one).
 
 Before, a grid of ``step_s`` from the trial start decided by rounding: the plant's 100 Hz states
 fell on the grid and half-way between its instants (its timer runs from its own start), and
@@ -73,10 +75,19 @@ class ControlInstants:
         return True
 
     def steps_since_served(self, stamp_s: float) -> Optional[int]:
-        """Return the steps from the last served state to ``stamp_s`` (None before the first)."""
+        """Return the steps from the last served state to ``stamp_s`` (None before the first).
+
+        A state that would not wake (:meth:`wakes`: less than :attr:`min_spacing_s` after the
+        served one) is 0 steps on: the same instant, as the timer finds it when the plant
+        falls silent right after it.
+        """
         if self.served_s is None:
             return None
-        return int(math.floor((stamp_s - self.served_s) / self.step_s + 0.5))
+        elapsed = stamp_s - self.served_s
+        if 0.0 <= elapsed < self.min_spacing_s:
+            return 0
+        steps = int(math.floor(elapsed / self.step_s + 0.5))
+        return max(steps, 1) if elapsed > 0.0 else steps
 
     def serve(self, stamp_s: float) -> None:
         """Note that a step was solved on the state stamped ``stamp_s``."""

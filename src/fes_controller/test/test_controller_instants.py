@@ -73,6 +73,23 @@ def test_stamps_going_back_start_a_step_and_reset_forgets_the_last_one():
     assert instants.sample_spacing_s == pytest.approx(0.01)   # the plant's rate is kept
 
 
+def test_a_state_that_does_not_wake_is_the_same_instant_for_the_timer():
+    """The timer steps on the newest state when the plant falls silent: no new step then.
+
+    Rounding its 11.5 ms to one step pushed a second command for the instant (the node's
+    test of the delivered stimulation caught it in a whole-suite run).
+    """
+    instants = ControlInstants(STEP_S)
+    _woken(0.0115 * np.arange(30), instants)
+    served = instants.served_s
+    later = served + 0.0115
+    instants.observe(later)
+    assert not instants.wakes(later)
+    assert instants.steps_since_served(later) == 0
+    assert instants.steps_since_served(served + 0.0175) == 1    # past min_spacing_s
+    assert instants.steps_since_served(served - 0.005) == 0     # just before: the same instant
+
+
 def test_a_bad_step_is_refused():
     for bad in (0.0, -0.02, float('nan')):
         with pytest.raises(ValueError, match='step_s'):
