@@ -94,6 +94,9 @@ class ControlInstants:
         self.served_s = stamp_s
 
     def reset(self) -> None:
-        """Forget the last step (a new trial, a cold start); the sample spacing is kept."""
-        self._woken_s = None
+        """Forget the last served step (a new trial, a zero hold); the next step counts no gap.
+
+        The last wake and the sample spacing are kept: a state within one step of the last
+        wake still starts no step (as the grid's woken slot outlived a reset before).
+        """
         self.served_s = None

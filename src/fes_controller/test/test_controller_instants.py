@@ -68,9 +68,14 @@ def test_stamps_going_back_start_a_step_and_reset_forgets_the_last_one():
     instants.observe(0.5)
     assert instants.wakes(0.5)                     # a new timeline
     assert instants.steps_since_served(0.5) < 0    # the caller's jump rule takes it
+    instants.serve(0.5)
     instants.reset()
     assert instants.steps_since_served(0.5) is None
     assert instants.sample_spacing_s == pytest.approx(0.01)   # the plant's rate is kept
+    instants.observe(0.51)
+    assert not instants.wakes(0.51)                # the last wake outlives a reset
+    instants.observe(0.52)
+    assert instants.wakes(0.52)
 
 
 def test_a_state_that_does_not_wake_is_the_same_instant_for_the_timer():
