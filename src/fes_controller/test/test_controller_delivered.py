@@ -87,14 +87,22 @@ class _Rig:
             self.executor.spin_once(timeout_sec=0.002)
 
     def play_until_stimulating(self, timeout_s=30.0):
-        """Play reference and leg states at 100 Hz until a non-zero command comes back."""
+        """Play reference and leg states at 100 Hz until a non-zero command comes back.
+
+        The command returned is the node's last pushed one (its stamp is the pushed stamp): a
+        command the timer repeats goes out with the newest leg state's stamp and pushes
+        nothing, and the answers to it were ignored (2 of 5 runs alone, and a whole-suite run).
+        """
         end = time.monotonic() + timeout_s
         while time.monotonic() < end:
             stamp = self.probe.get_clock().now().to_msg()
             self.ref_pub.publish(_reference(stamp))
             self.leg_pub.publish(_leg(stamp))
             self.spin(0.01)
-            if self.commands and max(self.commands[-1].excitation) > 0.02:
+            if not self.commands or max(self.commands[-1].excitation) <= 0.02:
+                continue
+            last = self.commands[-1].header.stamp
+            if (last.sec, last.nanosec) == self.node._pushed_stamp:
                 return self.commands[-1]
         raise AssertionError('the controller never stimulated')
 
