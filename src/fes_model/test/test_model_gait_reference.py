@@ -81,7 +81,8 @@ def test_gait_player_publishes_preview_once_and_exits(ros_domain):
     node = rclpy.create_node('gait_listener')
     got = []
     # The reference's QoS keeps the newest window only; this listener keeps them all (a
-    # reader's depth is its own), so what is lost is only what the player's side replaced.
+    # reader's depth is its own): with depth 1 a listener slow under load lost them (270 of
+    # 301 arrived in one whole-suite run).
     listener_qos = QoSProfile(history=REFERENCE_QOS.history, depth=1000,
                               reliability=REFERENCE_QOS.reliability,
                               durability=REFERENCE_QOS.durability)
@@ -95,9 +96,8 @@ def test_gait_player_publishes_preview_once_and_exits(ros_domain):
     finally:
         node.destroy_node()
     assert proc.returncode == 0, output
-    # The player's keep-last-1 writer replaces a window not yet acknowledged under load (270
-    # of 301 arrived in one whole-suite run); most arrive, in order, the first and the last.
-    assert len(got) >= 0.8 * len(traj.time_s)
+    # keep-last-1 QoS may drop a message under load; nearly all arrive, in order
+    assert len(got) >= 0.9 * len(traj.time_s)
     first = got[0]
     assert len(first.sample) == 16 and first.preview_step_s == pytest.approx(0.02)
     assert first.hip_angle_max_rad == pytest.approx(traj.hip_angle_max_rad)
