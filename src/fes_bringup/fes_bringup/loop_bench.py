@@ -41,6 +41,7 @@ import time
 from fes_common import qos, topics
 from fes_common.realtime import (LOOP_NICENESS, LOOP_RT_PRIORITY, loop_priority,
                                  low_latency_idle)
+from fes_model.gait_reference import default_gait_bag, load_reference_gait
 from fes_msgs.msg import ControllerDiagnostics, LegState, MuscleExcitation, StimulationCommand
 import numpy as np
 import rclpy
@@ -134,12 +135,20 @@ def _probe_the_loop(duration_s, params, mode):
                               qos.COMMAND_QOS)
     probe.create_subscription(MuscleExcitation, topics.EXCITATION, on_excitation,
                               qos.COMMAND_QOS)
+    # The leg starts where the looped gait does (its first sample, in swing: the player plays
+    # the recording's lead-in once), as make demo starts it. From the default posture, with
+    # the loop starting at a heel strike, the knee collapsed in the first 0.3 s into the
+    # plant's blow-up reset, and the controller's activation estimate was off for 0.4 s more.
+    start = system.gait_start_state(load_reference_gait(default_gait_bag()))
     with tempfile.TemporaryDirectory() as tmp, ProcessGroup(tmp) as group:
         if mode == 'single':
+            initial = [a for key, value in start.items()
+                       for a in ('-p', f'plant:initial_{key}:={value!r}')]
             group.start('single_process', [sys.executable, '-m', 'fes_bringup.single_process',
-                                           '--ros-args', '--params-file', str(params)])
+                                           '--ros-args', '--params-file', str(params)]
+                        + initial)
         else:
-            for spec in system.loop_nodes(params, 'mock'):
+            for spec in system.loop_nodes(params, 'mock', initial_state=start):
                 group.start_spec(spec)
         wait_for_nodes(probe, system.LOOP_NODE_NAMES, 60.0, group)
         executor.add_node(probe)

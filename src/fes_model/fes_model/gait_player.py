@@ -60,7 +60,8 @@ class GaitPlayerNode(Node):
                                       'Preview sample spacing, s (0.001-1)')
         self.rate = declare_and_get(self, 'rate', 1.0, 'Playback speed factor (0.01-100)')
         self.loop = declare_and_get(self, 'loop', False,
-                                    'Repeat the whole gait cycles (heel strike to heel strike)')
+                                    'Play the recording up to its last heel strike, then repeat '
+                                    'its whole gait cycles (first to last heel strike)')
         self.exit_at_end = declare_and_get(self, 'exit_at_end', True,
                                            'Exit 0 after one pass (ignored with loop)')
         self.wait_s = declare_and_get(self, 'wait_for_subscribers_s', 0.0,
@@ -141,15 +142,37 @@ class GaitPlayerNode(Node):
                                    f'to {self.topic} (up to {timeout_s:.0f} s)')
         return wait_until_true(lambda: not self.missing_subscribers(), timeout_s, self)
 
+    def schedule(self):
+        """Yield ``(gait time, playback time from the start)`` of every sample to play, s.
+
+        Once through the recording; with ``loop`` the recording up to its last heel strike,
+        then its whole cycles (first to last heel strike, :func:`cycle_window`) again and
+        again: the samples before the first heel strike are the lead-in, played once, so the
+        loop starts in swing as the recording does, not at a loading response with the muscles
+        at rest (which a controller started cold there cannot hold: the knee collapses).
+        """
+        t = self.traj.time_s
+        if not self.loop:
+            for ts in t:
+                yield float(ts), float(ts - t[0])
+            return
+        cycle_start, period = cycle_window(self.traj)
+        first = t[t < cycle_start + period - 1e-9]
+        cycle = first[first >= cycle_start - 1e-9]
+        for ts in first:
+            yield float(ts), float(ts - t[0])
+        repeat = 1
+        while True:
+            for ts in cycle:
+                yield float(ts), float(ts + repeat * period - t[0])
+            repeat += 1
+
     def play(self, should_stop=lambda: False):
         """Publish the gait at its rate until its end (or ``should_stop()``); return the count."""
         if self.wait_s > 0 and not self.wait_for_subscribers(self.wait_s):
             self.get_logger().warning(f'{self.missing_subscribers()} not subscribed to '
                                       f'{self.topic} after {self.wait_s:.0f} s; playing anyway')
         t = self.traj.time_s
-        if self.loop:
-            cycle_start, period = cycle_window(self.traj)
-            t = t[(t >= cycle_start - 1e-9) & (t < cycle_start + period - 1e-9)]
         self.get_logger().info(f'playing {len(t)} samples ({t[-1] - t[0]:.2f} s of gait) on '
                                f'{self.topic}{", looped" if self.loop else ""}')
         count = 0
@@ -165,22 +188,17 @@ class GaitPlayerNode(Node):
             msg = self.build(t[0])
             msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(clock_start_ns, 10**9)
             self.pub.publish(msg)
-        while True:
-            t0 = t[0]
-            for ts in t:
-                target = start + (ts - t0) / self.rate
-                msg = self.build(ts)
-                wait_until(target, spin_s=SPIN_S)
-                if should_stop():
-                    return count
-                stamp_ns = clock_start_ns + int(round((target - start) * 1e9))
-                msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp_ns, 10**9)
-                self.stats.lateness_s.append(time.perf_counter() - target)
-                self.pub.publish(msg)
-                count += 1
-            if not self.loop:
-                break
-            start = start + (t[-1] - t0 + (t[1] - t[0])) / self.rate
+        for ts, offset_s in self.schedule():
+            target = start + offset_s / self.rate
+            msg = self.build(ts)
+            wait_until(target, spin_s=SPIN_S)
+            if should_stop():
+                return count
+            stamp_ns = clock_start_ns + int(round((target - start) * 1e9))
+            msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp_ns, 10**9)
+            self.stats.lateness_s.append(time.perf_counter() - target)
+            self.pub.publish(msg)
+            count += 1
         if not self.exit_at_end:
             while not should_stop():
                 rclpy.spin_once(self, timeout_sec=0.1)
@@ -196,7 +214,8 @@ ROS parameters (-p NAME:=VALUE):
   preview_horizon_s       preview window length, s (default 0.6)
   preview_step_s          preview sample spacing, s (default 0.02)
   rate                    playback speed factor (default 1.0)
-  loop                    repeat the whole gait cycles (default false)
+  loop                    play the recording up to its last heel strike, then repeat its whole
+                          gait cycles from the first heel strike (default false)
   exit_at_end             exit 0 after one pass (default true; ignored with loop)
   wait_for_subscribers_s  wait up to this long for a subscriber, s (default 0)
   wait_for_nodes          nodes whose subscription is awaited, e.g. [plant, controller,

@@ -109,8 +109,9 @@ def preview_window(traj, t_s, horizon_s, step_s, periodic=False) -> dict:
     are interpolated linearly; ``in_stance`` is taken from the nearest earlier sample;
     ``events`` of sample k >= 1 collects (bitwise or) every event in ``(t_{k-1}, t_k]`` so no
     heel strike or toe off is lost when the step is coarser than the recording. Beyond the end
-    the last sample is held, unless ``periodic``: then time wraps over the whole gait cycles
-    (:func:`cycle_window`).
+    the last sample is held, unless ``periodic``: then time beyond the last heel strike wraps
+    to the first (:func:`cycle_window`), as a looping player plays it: the samples before the
+    first heel strike are its lead-in, played once, the whole cycles after it repeat.
 
     Returns
     -------
@@ -124,7 +125,8 @@ def preview_window(traj, t_s, horizon_s, step_s, periodic=False) -> dict:
     times = float(t_s) + offsets
     if periodic:
         start, period = cycle_window(traj)
-        times = start + np.mod(times - start, period)
+        times = np.where(times >= start + period - 1e-9,
+                         start + np.mod(times - start, period), times)
     values = traj.sample(times)
     out = {'time_from_stamp_s': offsets}
     for name in PREVIEW_FIELDS[1:]:

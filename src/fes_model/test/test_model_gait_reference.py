@@ -14,7 +14,9 @@ import pytest
 import rclpy
 from rclpy.qos import QoSProfile
 
-from fes_model.gait_reference import load_reference_gait, preview_window
+from fes_model.gait_player import GaitPlayerNode
+from fes_model.gait_reference import cycle_window, load_reference_gait, preview_window
+from rclpy.parameter import Parameter
 
 
 @pytest.fixture(scope='module')
@@ -74,6 +76,57 @@ def test_preview_window_samples_and_events():
         np.interp(strikes[0] + 0.1, traj.time_s, traj.hip_angle_rad))
     with pytest.raises(ValueError, match='step'):
         preview_window(traj, 0.0, 0.6, 0.0)
+
+
+def test_periodic_preview_plays_the_lead_in_once_and_wraps_after_the_last_heel_strike():
+    traj = load_reference_gait()
+    start, period = cycle_window(traj)
+    assert start > 0.1  # the recording starts in swing, before its first heel strike
+    # Within the recording (the lead-in included) a periodic window is the recording itself.
+    first = preview_window(traj, 0.0, 0.6, 0.01, periodic=True)
+    np.testing.assert_array_equal(first['grf_y_n'],
+                                  preview_window(traj, 0.0, 0.6, 0.01)['grf_y_n'])
+    np.testing.assert_allclose(first['knee_angle_rad'],
+                               np.interp(0.01 * np.arange(61), traj.time_s, traj.knee_angle_rad))
+    # Beyond the last heel strike it continues from the first one, not from the lead-in.
+    end = start + period
+    window = preview_window(traj, end - 0.05, 0.1, 0.01, periodic=True)
+    np.testing.assert_allclose(window['knee_angle_rad'][5:], np.interp(
+        start + 0.01 * np.arange(6), traj.time_s, traj.knee_angle_rad), atol=1e-12)
+
+
+def test_looped_player_schedule_starts_with_the_recording_then_repeats_whole_cycles(ros_domain):
+    node = GaitPlayerNode([Parameter('loop', value=True)])
+    try:
+        traj = node.traj
+        start, period = cycle_window(traj)
+        n_lead = int(np.count_nonzero(traj.time_s < start - 1e-9))
+        n_cycle = int(np.count_nonzero((traj.time_s >= start - 1e-9)
+                                       & (traj.time_s < start + period - 1e-9)))
+        played = []
+        for item in node.schedule():
+            played.append(item)
+            if len(played) == n_lead + 3 * n_cycle + 1:
+                break
+        gait_s, playback_s = np.array(played).T
+    finally:
+        node.destroy_node()
+    # The first pass is the recording from its first sample (in swing, as make demo starts the
+    # leg), up to its last heel strike; then the cycles from the first heel strike, again and
+    # again, with the playback clock running on evenly.
+    np.testing.assert_allclose(gait_s[:n_lead + n_cycle], traj.time_s[:n_lead + n_cycle])
+    for repeat in (1, 2):
+        first = n_lead + repeat * n_cycle
+        assert gait_s[first] == pytest.approx(start)
+        np.testing.assert_allclose(gait_s[first:first + n_cycle], gait_s[n_lead:n_lead + n_cycle])
+    np.testing.assert_allclose(np.diff(playback_s), traj.time_s[1] - traj.time_s[0])
+    assert playback_s[0] == 0.0
+    # Without loop: once through, the same samples as the recording.
+    once = GaitPlayerNode()
+    try:
+        np.testing.assert_allclose([ts for ts, _ in once.schedule()], traj.time_s)
+    finally:
+        once.destroy_node()
 
 
 def test_gait_player_publishes_preview_once_and_exits(ros_domain):
