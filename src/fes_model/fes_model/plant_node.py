@@ -85,6 +85,15 @@ not at the next tick; set
 ``catch_up: false`` for exactly one period per tick (deterministic for the same sequence of
 inputs per tick), or use lock-step mode.
 
+Fixed sample instants (``fixed_sample_instants``, default true, real-time mode): the leg state
+is a sampled sensor's. The first tick after the trial starts sets the instants, one period
+apart on the simulation clock; a tick, or a command's catch-up to its arrival, that reaches an
+instant integrates to it, publishes the state of that instant stamped with it, and integrates
+on to the wall clock. So the stamps are exact multiples of the period apart whatever the
+timer's lateness (with ``false`` a tick publishes the physics step it reached: 9, 10 or 11 ms
+apart at 100 Hz, and the controller's 20 ms steps came 19 or 21 ms apart in a third of the
+steps, where its warm starts needed the solver's tail recovery four times as often).
+
 Time alignment of the gait inputs (wall-clock mode): the simulation time is tied to the clock
 of the gait messages' stamps at the trial start (the stamp of the first gait input), and every
 physics step takes the gait inputs of its own instant from the preview windows received
@@ -318,6 +327,13 @@ class PlantNode(Node):
                 description='Real-time mode: after late ticks advance by the lag (at most '
                             '0.1 s) so the simulation keeps pace with the wall clock',
                 read_only=True)).value
+        self._fixed_instants = self.declare_parameter(
+            'fixed_sample_instants', True, ParameterDescriptor(
+                description='Real-time mode: publish the leg state at fixed instants one '
+                            'period apart (a sampled sensor: the state of the last such instant '
+                            'a tick or a command reached, stamped with it), not at whatever '
+                            'physics step a tick reached (stamps jittering by how late the timer '
+                            'fired)', read_only=True)).value
         rtf = self.declare_parameter(
             'real_time_factor', 1.0, _float_descriptor(
                 'Simulated seconds per wall second of the tick timer (and playback rate '
@@ -349,6 +365,10 @@ class PlantNode(Node):
         self._held = False
         self._pending_reset = None
         self._start_at_s = None
+        # Simulation time of the first fixed sample instant (fixed_sample_instants; None: not
+        # set since the release, the next tick sets it) and of the newest one published.
+        self._sample_origin_s = None
+        self._sampled_s = None
         self._counts = dict.fromkeys(('gait', 'command', 'clip', 'blow_up'), 0)
         self._status_level = PlantStatus.LEVEL_OK
         self._status_message = ''
@@ -594,6 +614,7 @@ class PlantNode(Node):
         wall_s = self._now_s() if wall_s is None else wall_s
         self._pacer.restart(wall_s, self.plant.time_s)
         self._gait_origin = (wall_s, self.plant.time_s)
+        self._sample_origin_s = None
         self._reanchor()
         self._pending_reset = None
         self.get_logger().info(f'trial start at t = {self.plant.time_s:.3f} s: simulating')
@@ -638,6 +659,7 @@ class PlantNode(Node):
         self.plant.reset(x_mech=x, time_s=self.plant.time_s)
         self._input.clear()
         self._held = self._hold_until_start
+        self._sample_origin_s = None
         self._pending_reset = (hip, hip_vel, knee, knee_vel) if self._held else None
         self._start_at_s = None
         self._pacer.restart()
@@ -692,13 +714,16 @@ class PlantNode(Node):
                 self._publish(self._current_w())
             return
         duration = self._period_s
-        if self._held and self._start_at_s is not None and self._start_at_s <= self._now_s():
+        # One reading of the clock for the release and the stamp of a held state: read twice,
+        # a state published still held could be stamped after the trial's start.
+        now_s = self._now_s()
+        if self._held and self._start_at_s is not None and self._start_at_s <= now_s:
             self._release(self._start_at_s)  # the first gait input came ahead of its time
         if self._held:
             pass
         elif self._catch_up:
             duration = self._lag_to_now()
-        self._advance(duration)
+        self._advance(duration, now_s)
 
     def _lag_to_now(self):
         """Return the simulation time to advance to reach the wall clock now (real time).
@@ -730,14 +755,54 @@ class PlantNode(Node):
             return
         duration = self._lag_to_now()
         if duration > 0.0:
-            self._simulate(duration)
+            self._simulate_sampled(duration, publish_end=False)
 
-    def _advance(self, duration_s):
+    def _advance(self, duration_s, now_s=None):
+        """Advance (or, held, publish the held state, stamped ``now_s`` if given)."""
         if self._held:
-            self._publish(self._current_w())
+            self._publish(self._current_w(), now_s)
             return
-        self._simulate(duration_s)
+        self._simulate_sampled(duration_s, publish_end=True)
+
+    def _sampling(self):
+        """Whether leg states go out at fixed sample instants (see fixed_sample_instants)."""
+        return (self._fixed_instants and self._catch_up and not self._lock_step
+                and not self._publish_clock)
+
+    def _simulate_sampled(self, duration_s, publish_end):
+        """Advance ``duration_s``; publish the state of the newest sample instant it reaches.
+
+        Without fixed sample instants (or before the first tick after a release has set them)
+        a tick publishes the state it ends at (``publish_end``) and a command's catch-up
+        publishes nothing. With them the state of the last instant ``origin + m period`` in
+        ``(t, t + duration_s]`` is published, stamped with that instant: the simulation is
+        integrated to it, published, and integrated on to the end, so commands still act
+        from their arrival. A tick that reaches no new instant (a command's catch-up already
+        published it) publishes nothing.
+        """
+        if not self._sampling() or self._sample_origin_s is None:
+            self._simulate(duration_s)
+            if publish_end:
+                if self._sampling() and not self._held:
+                    self._sample_origin_s = self._sampled_s = self.plant.time_s
+                self._publish(self._current_w())
+            return
+        dt_s = self.plant.dt_s
+        t_s = self.plant.time_s
+        end_s = t_s + duration_s
+        m = math.floor((end_s - self._sample_origin_s) / self._period_s + 1e-6)
+        sample_s = self._sample_origin_s + m * self._period_s
+        if sample_s <= max(t_s, self._sampled_s) + 0.5 * dt_s:
+            self._simulate(duration_s)   # no new instant reached
+            return
+        self._simulate(sample_s - t_s)
+        if self._held or self._sample_origin_s is None:
+            return  # the simulation was reset on the way (a blow-up): it publishes itself
+        self._sampled_s = sample_s
         self._publish(self._current_w())
+        rest_s = end_s - self.plant.time_s
+        if rest_s > 0.0:
+            self._simulate(rest_s)
 
     def _simulate(self, duration_s):
         t = self.plant.time_s
@@ -770,7 +835,7 @@ class PlantNode(Node):
             self._problem('plan', PlantStatus.LEVEL_WARN, self._input.hold.reason)
         self._plan_end_reported = ended
 
-    def _publish(self, w):
+    def _publish(self, w, held_stamp_s=None):
         if not self.context.ok():
             return  # shutting down (SIGINT): nothing to publish to
         out = self.plant.outputs(w)
@@ -787,6 +852,9 @@ class PlantNode(Node):
             wall = float(self._gait_times(out['time_s'])[0])
             sec = int(math.floor(wall))
             stamp = Time(sec=sec, nanosec=min(int(round((wall - sec) * 1e9)), 999999999))
+        elif held_stamp_s is not None:
+            sec = int(math.floor(held_stamp_s))
+            stamp = Time(sec=sec, nanosec=min(int(round((held_stamp_s - sec) * 1e9)), 999999999))
         else:
             stamp = self.get_clock().now().to_msg()
         msg = LegState()

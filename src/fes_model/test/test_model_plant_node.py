@@ -290,6 +290,55 @@ def test_trial_starts_at_the_first_gait_stamp_and_inputs_follow_the_preview(prob
     assert code == 0
 
 
+def test_leg_states_come_at_fixed_instants_while_commands_act_on_arrival(probe):
+    """A sampled sensor: states one period apart on the simulated clock, whatever the ticks.
+
+    The controller takes a step every 20 ms of leg-state stamps; states stamped at whatever
+    physics step a late tick reached made 19 and 21 ms steps, and its warm starts then
+    needed the solver's tail recovery (README, the solve inside ROS).
+    """
+    proc = _start('-p', 'publish_rate_hz:=100.0', '-p', 'initial_hip_angle_rad:=0.3')
+    try:
+        got = _Collector(probe)
+        gait_pub = probe.create_publisher(GaitReference, topics.GAIT_REFERENCE,
+                                          qos.REFERENCE_QOS)
+        exc_pub = probe.create_publisher(MuscleExcitation, topics.EXCITATION, qos.COMMAND_QOS)
+        assert wait_for_subscribers(gait_pub, probe, timeout_s=20.0)
+        assert wait_for_subscribers(exc_pub, probe, timeout_s=20.0)
+        assert wait_until(lambda: len(got.states) > 0, 10.0, probe)
+        start_ns = probe.get_clock().now().nanoseconds + 200_000_000
+        ref = GaitReference(preview_step_s=0.02)
+        ref.header.stamp.sec, ref.header.stamp.nanosec = divmod(start_ns, 10**9)
+        ref.sample = [GaitSample(time_from_stamp_s=0.02 * k, trunk_angle_rad=0.1,
+                                 hip_angle_rad=0.3, knee_angle_rad=0.2) for k in range(100)]
+        gait_pub.publish(ref)
+        # Commands every 7 ms, out of phase with the 10 ms ticks: each makes the plant catch
+        # up to its arrival, between two instants.
+        end = time.monotonic() + 1.2
+        k = 0
+        while time.monotonic() < end:
+            msg = MuscleExcitation(excitation=[0.0, 0.0, 0.0, 0.3 * (k % 2)])
+            msg.header.stamp = probe.get_clock().now().to_msg()
+            exc_pub.publish(msg)
+            k += 1
+            _spin_for(probe, 0.007)
+    finally:
+        code = _stop(proc)
+    assert code == 0
+    stamps = np.array([m.header.stamp.sec * 10**9 + m.header.stamp.nanosec
+                       for _, m in got.states], dtype=np.int64)
+    moving = stamps[stamps > start_ns + 20_000_000]
+    assert len(moving) >= 60
+    spacing_ms = np.diff(moving) * 1e-6
+    periods = np.round(spacing_ms / 10.0)
+    assert np.all(periods >= 1), 'a leg state stamped twice or out of order'
+    np.testing.assert_allclose(spacing_ms, 10.0 * periods, atol=2e-3)
+    assert np.mean(periods == 1) >= 0.9, f'instants skipped: {spacing_ms}'
+    # The knee moved: the commands acted (the knee extensor on every other one).
+    knees = [m.knee_angle_rad for _, m in got.states[-50:]]
+    assert np.ptp(knees) > 1e-3
+
+
 @pytest.mark.parametrize('hold_s', [0.3, 0.0])
 def test_excitation_mode_plays_the_plan_of_a_late_command(probe, hold_s):
     # One command (a little hip flexor: releases the held leg) with its plan (full knee
