@@ -87,9 +87,10 @@ inputs per tick), or use lock-step mode.
 
 Fixed sample instants (``fixed_sample_instants``, default true, real-time mode): the leg state
 is a sampled sensor's. The first tick after the trial starts sets the instants, one period
-apart on the simulation clock; a tick, or a command's catch-up to its arrival, that reaches an
-instant integrates to it, publishes the state of that instant stamped with it, and integrates
-on to the wall clock. So the stamps are exact multiples of the period apart whatever the
+apart on the simulation clock, and a tick that fires earlier in its period moves them back to
+its own end (the timer's least lateness, so a tick on time never falls short of its instant);
+a tick, or a command's catch-up to its arrival, that reaches an instant integrates to it,
+publishes the state of that instant stamped with it, and integrates on to the wall clock. So the stamps are exact multiples of the period apart whatever the
 timer's lateness (with ``false`` a tick publishes the physics step it reached: 9, 10 or 11 ms
 apart at 100 Hz, and the controller's 20 ms steps came 19 or 21 ms apart in a third of the
 steps, where its warm starts needed the solver's tail recovery four times as often).
@@ -792,9 +793,18 @@ class PlantNode(Node):
         end_s = t_s + duration_s
         m = math.floor((end_s - self._sample_origin_s) / self._period_s + 1e-6)
         sample_s = self._sample_origin_s + m * self._period_s
-        if sample_s <= max(t_s, self._sampled_s) + 0.5 * dt_s:
-            self._simulate(duration_s)   # no new instant reached
-            return
+        done_s = max(t_s, self._sampled_s) + 0.5 * dt_s
+        if sample_s <= done_s:
+            # No new instant reached. A tick short of the next one by less than half a period
+            # fired earlier than the tick that set the instants (that one was late): the
+            # instants move back to this tick's end, or every tick on time would fall short.
+            next_s = sample_s + self._period_s
+            shift_s = round((next_s - end_s) / dt_s) * dt_s
+            if not publish_end or shift_s >= 0.5 * self._period_s or next_s - shift_s <= done_s:
+                self._simulate(duration_s)
+                return
+            self._sample_origin_s -= shift_s
+            sample_s = next_s - shift_s
         self._simulate(sample_s - t_s)
         if self._held or self._sample_origin_s is None:
             return  # the simulation was reset on the way (a blow-up): it publishes itself

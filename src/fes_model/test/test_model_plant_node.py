@@ -17,7 +17,7 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
 from fes_model.plant import Plant
-from fes_model.plant_node import gait_reference_to_w, gait_sample_to_w
+from fes_model.plant_node import gait_reference_to_w, gait_sample_to_w, PlantNode
 from fes_model.profile import load_profile
 from fes_model.recruitment import stimulation_from_excitation, stimulation_to_excitation
 
@@ -337,6 +337,41 @@ def test_leg_states_come_at_fixed_instants_while_commands_act_on_arrival(probe):
     # The knee moved: the commands acted (the knee extensor on every other one).
     knees = [m.knee_angle_rad for _, m in got.states[-50:]]
     assert np.ptp(knees) > 1e-3
+
+
+def test_sample_instants_follow_the_earliest_tick_and_skip_none(domain):
+    """The instants move back to a tick that fires earlier than the one that set them.
+
+    In process, the node's simulation driven by hand (a tick = advance to its end, publish).
+    Set by a first tick 3 ms late, instants 3 ms after each period would make every tick on
+    time fall short of its instant and publish the one before, a period old.
+    """
+    rclpy.init(args=['--ros-args', '-p', 'publish_rate_hz:=100.0'])
+    try:
+        node = PlantNode()
+        published_ms = []
+        node._publish = lambda w, held_stamp_s=None: published_ms.append(
+            round((node.plant.time_s - t0_s) * 1e3, 6))
+        node._release(0.0)
+        t0_s = node.plant.time_s
+
+        def to_ms(end_ms, tick=True):
+            node._simulate_sampled(t0_s + end_ms * 1e-3 - node.plant.time_s, publish_end=tick)
+        to_ms(3.0)              # the first tick after the start, 3 ms late: sets the instants
+        to_ms(11.0)             # on time but 1 ms late: the instants move back to it
+        to_ms(21.0)
+        to_ms(25.0, tick=False)   # a command's catch-up between two instants
+        to_ms(31.0)
+        to_ms(43.0)             # a late tick: the instant it passed, stamped with it
+        to_ms(47.0, tick=False)
+        to_ms(51.0)
+        to_ms(53.0, tick=False)
+        to_ms(64.0, tick=False)   # a catch-up across an instant publishes it
+        to_ms(71.0)
+        node.destroy_node()
+    finally:
+        rclpy.try_shutdown()
+    assert published_ms == [3.0, 11.0, 21.0, 31.0, 41.0, 51.0, 61.0, 71.0]
 
 
 @pytest.mark.parametrize('hold_s', [0.3, 0.0])
