@@ -90,10 +90,12 @@ is a sampled sensor's. The first tick after the trial starts sets the instants, 
 apart on the simulation clock, and a tick that fires earlier in its period moves them back to
 its own end (the timer's least lateness, so a tick on time never falls short of its instant);
 a tick, or a command's catch-up to its arrival, that reaches an instant integrates to it,
-publishes the state of that instant stamped with it, and integrates on to the wall clock. So the stamps are exact multiples of the period apart whatever the
-timer's lateness (with ``false`` a tick publishes the physics step it reached: 9, 10 or 11 ms
-apart at 100 Hz, and the controller's 20 ms steps came 19 or 21 ms apart in a third of the
-steps, where its warm starts needed the solver's tail recovery four times as often).
+publishes the state of that instant stamped with it, and integrates on to the wall clock. So
+the stamps are exact multiples of the period apart whatever the timer's lateness (with
+``false`` a tick publishes the physics step it reached: 9, 10 or 11 ms apart at 100 Hz; the
+controller's 20 ms steps then came 19 or 21 ms apart in a third of the steps, and its warm
+starts needed the solver's tail recovery twice as often: 2.3 % of solves against 1.0 % by the
+median of four interleaved pairs of the loop benchmark).
 
 Time alignment of the gait inputs (wall-clock mode): the simulation time is tied to the clock
 of the gait messages' stamps at the trial start (the stamp of the first gait input), and every
