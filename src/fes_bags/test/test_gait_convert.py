@@ -138,13 +138,36 @@ def test_fill_gaps_interpolates_and_rejects_empty():
         gc.fill_gaps([np.nan, np.nan])
 
 
-def test_conversion_reproduces_shipped_bag_byte_for_byte(tmp_path):
+def _message_fields(bag):
+    """Every message of a gait bag: (topic, log time, stamp) and its float fields."""
+    keys, values = [], []
+    for raw, msg in decode_messages(bag):
+        s = msg.sample[0]
+        keys.append((raw.topic, raw.log_time_ns, msg.header.stamp.sec, msg.header.stamp.nanosec,
+                     s.events, s.in_stance, len(msg.sample)))
+        values.append([getattr(s, name) for name in (
+            'hip_angle_rad', 'knee_angle_rad', 'trunk_angle_rad', 'hip_acceleration_x_m_s2',
+            'hip_acceleration_y_m_s2', 'grf_x_n', 'grf_y_n', 'cop_x_m', 'cop_y_m')])
+    return keys, np.array(values)
+
+
+def test_conversion_reproduces_shipped_bag(tmp_path):
+    """The conversion gives the shipped bag: byte for byte on one machine, to 1e-13 across CPUs.
+
+    numpy's arctan2 takes a SIMD path on some CPUs and not on others and the last bit of a
+    joint angle can differ (the shipped bag, made on an Intel Xeon, against an AMD EPYC: 17-35
+    of 301 angles and velocities by 1-2 ulp), so across machines the messages are compared
+    field by field: the same messages, times and events exactly, the values to 1e-13.
+    """
     assert SHIPPED.is_dir()
     out = tmp_path / 'reference_gait'
     assert gc.main(['--out', str(out)]) == 0
-    for name in ('metadata.yaml', 'reference_gait_0.mcap'):
-        assert (out / name).read_bytes() == (SHIPPED / name).read_bytes(), name
-    # and a second run in another place gives the same bytes again
+    assert (out / 'metadata.yaml').read_bytes() == (SHIPPED / 'metadata.yaml').read_bytes()
+    made_keys, made_values = _message_fields(out)
+    shipped_keys, shipped_values = _message_fields(SHIPPED)
+    assert made_keys == shipped_keys
+    np.testing.assert_allclose(made_values, shipped_values, rtol=1e-13, atol=1e-15)
+    # and a second run in another place gives the same bytes again (one machine)
     out2 = tmp_path / 'again' / 'reference_gait'
     assert gc.main(['--out', str(out2)]) == 0
     assert (out2 / 'reference_gait_0.mcap').read_bytes() == (

@@ -132,6 +132,10 @@ def test_stiffness_scales_the_elastic_moment_not_the_damping(tmp_path):
 def test_point_equals_the_closed_loop_run_by_hand(gait):
     study = atlas.study_from_dict({'subject': 'paraplegic_t10', 'duration_s': 1.5, 'grid': [
         {'axis': 'strength_scale', 'values': [0.3]}, {'axis': 'lambda2', 'values': [1.0]}]})
+    # A study warms each model structure up first (atlas.warm_up); its points then compile
+    # nothing. (Without it the count depended on what earlier tests had left in the caches:
+    # 3 gcc runs with empty ones, the first CI on a machine.)
+    atlas.warm_up(study, atlas.grid_points(study))
     row = atlas.evaluate_point(study, atlas.grid_points(study)[0])
     weak = scaled_profile(load_profile('paraplegic_t10'), torque_scale=0.3)
     run = run_closed_loop(weak, weak, gait, duration_s=1.5, lambda2=1.0)
