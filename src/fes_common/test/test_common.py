@@ -161,9 +161,14 @@ def test_run_node_main_lets_a_protected_start_finish_then_shuts_down():
     proc = _run_node_main_child(1.5, interruptible=False)
     try:
         assert proc.stdout.readline().strip() == 'building'
+        # The first SIGINT alone, then the mixed burst: sent back to back, a SIGTERM taken by
+        # one of the child's threads could be handled before a SIGINT taken by another that
+        # was not running (seen once in a fresh-clone CI run on this 2-core machine).
+        proc.send_signal(signal.SIGINT)
+        time.sleep(0.2)
         for _ in range(5):
-            proc.send_signal(signal.SIGINT)
             proc.send_signal(signal.SIGTERM)
+            proc.send_signal(signal.SIGINT)
         out, _ = proc.communicate(timeout=30)
     finally:
         if proc.poll() is None:
