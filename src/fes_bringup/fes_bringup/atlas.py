@@ -66,7 +66,7 @@ from fes_controller.offline import run_closed_loop
 from fes_model.conventions import MUSCLE_NAMES
 from fes_model.dynamics import COMPILE_LOG, LegModel
 from fes_model.gait import EVENT_HEEL_STRIKE, GaitTrajectory
-from fes_model.gait_reference import cycle_window, load_reference_gait
+from fes_model.gait_reference import cycle_samples, cycle_window, load_reference_gait
 from fes_model.parameters import PARAMETER_KEYS
 from fes_model.plant import Plant
 from fes_model.profile import (load_profile, profile_with_overrides, ProfileError,
@@ -748,8 +748,7 @@ def repeat_gait(trajectory, cycles):
     per_unit = len(strikes) - 1
     units = int(math.ceil(cycles / per_unit))
     t = trajectory.time_s
-    lead = np.flatnonzero(t < start - 1e-9)
-    index = np.flatnonzero((t >= start - 1e-9) & (t < start + period - 1e-9))
+    lead, index = cycle_samples(trajectory)
     last = np.flatnonzero(t >= start + period - 1e-9)[0]
     times = np.concatenate([t[lead]] + [t[index] + r * period for r in range(units)]
                            + [[start + units * period]])

@@ -142,8 +142,8 @@ def _probe_the_loop(duration_s, params, mode):
     start = system.gait_start_state(load_reference_gait(default_gait_bag()))
     with tempfile.TemporaryDirectory() as tmp, ProcessGroup(tmp) as group:
         if mode == 'single':
-            initial = [a for key, value in start.items()
-                       for a in ('-p', f'plant:initial_{key}:={value!r}')]
+            initial = [a for name, value in system.plant_initial_parameters(start)
+                       for a in ('-p', f'plant:{name}:={value!r}')]
             group.start('single_process', [sys.executable, '-m', 'fes_bringup.single_process',
                                            '--ros-args', '--params-file', str(params)]
                         + initial)

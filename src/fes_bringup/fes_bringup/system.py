@@ -265,9 +265,7 @@ def loop_nodes(params, bridge_transport='mock', serial_port='', initial_state=No
         On another transport, or a serial transport without a port.
     """
     bridge = stimulator_bridge(params, bridge_transport, serial_port, after=bridge_after)
-    plant_params = (('input_mode', 'stimulation'),)
-    for key, value in (initial_state or {}).items():
-        plant_params += ((f'initial_{key}', float(value)),)
+    plant_params = (('input_mode', 'stimulation'),) + plant_initial_parameters(initial_state)
     files = (str(params),)
     return (NodeSpec('plant', 'fes_model', 'plant', params_files=files,
                      parameters=plant_params),
@@ -286,6 +284,15 @@ def live_view(port=LIVE_VIEW_PORT, host='127.0.0.1') -> NodeSpec:
     """Describe the live view: the suite's topics to the Foxglove app on ``ws://host:port``."""
     return NodeSpec('live_view', 'fes_bringup', 'live_view',
                     parameters=(('port', int(port)), ('host', str(host))))
+
+
+def plant_initial_parameters(initial_state) -> tuple:
+    """Return the plant's ``initial_*`` parameters, ``(name, value)``, of a leg state.
+
+    ``initial_state``: ``{'hip_angle_rad': ..., ...}`` as :func:`gait_start_state` gives it, or
+    None (none).
+    """
+    return tuple((f'initial_{key}', float(value)) for key, value in (initial_state or {}).items())
 
 
 def gait_start_state(trajectory) -> dict:

@@ -24,11 +24,12 @@ from fes_common.node_main import split_ros_args
 from fes_common.qos import REFERENCE_QOS
 from fes_common.testing import wait_until as wait_until_true
 from fes_msgs.msg import GaitReference, GaitSample
+import numpy as np
 import rclpy
 from rclpy.node import Node
 
-from fes_model.gait_reference import (cycle_window, load_reference_gait, PREVIEW_FIELDS,
-                                      preview_window)
+from fes_model.gait_reference import (cycle_samples, cycle_window, load_reference_gait,
+                                      PREVIEW_FIELDS, preview_window)
 
 #: The player sleeps until each sample's time without the bag player's final busy wait: its
 #: stamps are the scheduled instants (consumers interpolate the preview at their own), so
@@ -156,14 +157,13 @@ class GaitPlayerNode(Node):
             for ts in t:
                 yield float(ts), float(ts - t[0])
             return
-        cycle_start, period = cycle_window(self.traj)
-        first = t[t < cycle_start + period - 1e-9]
-        cycle = first[first >= cycle_start - 1e-9]
-        for ts in first:
+        _, period = cycle_window(self.traj)
+        lead, cycle = cycle_samples(self.traj)
+        for ts in t[np.concatenate([lead, cycle])]:
             yield float(ts), float(ts - t[0])
         repeat = 1
         while True:
-            for ts in cycle:
+            for ts in t[cycle]:
                 yield float(ts), float(ts + repeat * period - t[0])
             repeat += 1
 

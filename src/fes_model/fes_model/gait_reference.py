@@ -101,6 +101,18 @@ def cycle_window(traj):
     return float(traj.time_s[0]), traj.duration_s
 
 
+def cycle_samples(traj):
+    """Return the sample indices of the lead-in and of the whole cycles (:func:`cycle_window`).
+
+    The lead-in is before the first heel strike, played once; the cycles run from the first
+    heel strike up to (not including) the last, the span a repetition repeats.
+    """
+    start, period = cycle_window(traj)
+    t = traj.time_s
+    return (np.flatnonzero(t < start - 1e-9),
+            np.flatnonzero((t >= start - 1e-9) & (t < start + period - 1e-9)))
+
+
 def preview_window(traj, t_s, horizon_s, step_s, periodic=False) -> dict:
     """Sample the gait at ``t_s`` and over the preview window that follows.
 

@@ -190,6 +190,12 @@ def _stamp_ns(stamp):
     return int(stamp.sec) * 1000000000 + int(stamp.nanosec)
 
 
+def _time_msg(time_s):
+    """Return seconds as a builtin_interfaces/Time (nanoseconds rounded, at most 999999999)."""
+    sec = int(math.floor(time_s))
+    return Time(sec=sec, nanosec=min(int(round((time_s - sec) * 1e9)), 999999999))
+
+
 def gait_sample_to_w(sample, trunk_velocity_rad_s=0.0):
     """Exogenous input vector w (order of ``W_NAMES``) from a fes_msgs/GaitSample.
 
@@ -861,12 +867,9 @@ class PlantNode(Node):
             stamp = clock.clock
         elif not self._held and not self._lock_step and self._gait_origin is not None:
             # The instant the state describes, on the clock of the gait stamps.
-            wall = float(self._gait_times(out['time_s'])[0])
-            sec = int(math.floor(wall))
-            stamp = Time(sec=sec, nanosec=min(int(round((wall - sec) * 1e9)), 999999999))
+            stamp = _time_msg(float(self._gait_times(out['time_s'])[0]))
         elif held_stamp_s is not None:
-            sec = int(math.floor(held_stamp_s))
-            stamp = Time(sec=sec, nanosec=min(int(round((held_stamp_s - sec) * 1e9)), 999999999))
+            stamp = _time_msg(held_stamp_s)
         else:
             stamp = self.get_clock().now().to_msg()
         msg = LegState()
