@@ -144,6 +144,17 @@ def reference_window(msg, horizon_steps, step_s):
     return w, ref
 
 
+#: Resuming from a suspension of the process (ControllerNode._backlog), a leg state older than
+#: this many control steps starts no step, steps. After SIGCONT the first command is the one the
+#: knee feels: the resumed optimum brakes the knee hard, and offline (the same stall emulated,
+#: deterministic) each millisecond the first command comes late after its state costs the knee:
+#: 5.33 deg RMS on time, 5.79 / 6.27 / 7.11 / 8.13 deg 2 / 4 / 8 / 16 ms late. Across processes
+#: (300 ms stall from 0.22 s, interleaved runs, 2026-12-22) the stalled knee RMS by the median
+#: was 6.7 deg at 0.5 step, 7.2 at one step and 8.1 at 0.3 step (waiting for the next live
+#: state costs more than taking a queued one 5-10 ms old).
+RESUME_MAX_STATE_AGE_STEPS = 0.5
+
+
 class ControllerNode(Node):
     """The controller node (thin layer over :class:`fes_controller.controller.MpcController`)."""
 
@@ -267,6 +278,9 @@ class ControllerNode(Node):
         self._ref_time = None
         self._conflict = None
         self._last_step_s = time.monotonic()
+        # Until this monotonic time (s) the node is resuming from a suspension of its process
+        # (_backlog): set when a step finds it did not run, one period on.
+        self._resuming_until_s = -np.inf
         self.ticks = 0
         # A step of this node's clock (/clock with use_sim_time) beyond the horizon forward or
         # a step back, seen by the clock itself: the stamps alone may not show it, since a
@@ -401,11 +415,21 @@ class ControllerNode(Node):
         the plant sent meanwhile arrive in a burst. A step on each of them sends commands for
         instants long gone, each in force for a millisecond, which the delay buffer and the
         activation estimate then take for a whole step each. While the last step is more than
-        three periods ago, a state more than one step old starts no step; the first fresh one
-        does (or the timer, one period later, with the newest).
+        three periods ago, and for one period after a step found the node suspended (that
+        step ran, so the last step is no longer long ago, but the queued states may still be
+        arriving), a state older than ``RESUME_MAX_STATE_AGE_STEPS`` steps starts no step; the
+        first fresh one does (or the timer, after that period, with the newest).
         """
-        return (time.monotonic() - self._last_step_s > 3.0 * self.period_s
-                and now - stamp > self.settings.step_s)
+        return self._resuming(time.monotonic()) and self._queued_while_suspended(stamp, now)
+
+    def _resuming(self, monotonic_s):
+        """Whether the node is resuming from a suspension of its process (see _backlog)."""
+        return (monotonic_s - self._last_step_s > 3.0 * self.period_s
+                or monotonic_s < self._resuming_until_s)
+
+    def _queued_while_suspended(self, stamp, now):
+        """Whether a leg state stamped ``stamp`` is too old at ``now`` to resume on (s)."""
+        return now - stamp > RESUME_MAX_STATE_AGE_STEPS * self.settings.step_s
 
     def _on_delivered(self, msg):
         """Account the delivered stimulation answering the last command (see the module doc)."""
@@ -553,17 +577,20 @@ class ControllerNode(Node):
                 self.core.reset()  # a new playback: forget the last trial's plan and commands
         now = time.monotonic()
         suspended_s = now - self._last_step_s
+        resuming = self._resuming(now)
         self._last_step_s = now
         stale = leg is None or now - leg_time > self.state_timeout_s or (
             ref is not None and now > ref_deadline)
-        backlog = (leg is not None and suspended_s > 3.0 * self.period_s
-                   and self._now_s() - leg_stamp > self.settings.step_s)
+        backlog = (leg is not None and resuming
+                   and self._queued_while_suspended(leg_stamp, self._now_s()))
         if leg is not None and backlog or (
                 stale and leg is not None and suspended_s > max(self.state_timeout_s,
                                                                 3.0 * self.period_s)):
             # This process did not run (SIGSTOP, a descheduled VM): its inputs look old only
             # because it did not read them, or are the backlog queued meanwhile (_backlog). The
             # next fresh state starts a step; one period later the rules below apply again.
+            if suspended_s > 3.0 * self.period_s:
+                self._resuming_until_s = now + self.period_s
             self._log.log('suspended', f'controller did not run for {suspended_s:.3f} s: '
                           'waiting one period for the queued inputs')
             return

@@ -1,0 +1,160 @@
+"""The controller node resuming from a suspension of its process (rclpy, in process).
+
+After SIGSTOP and SIGCONT (or a descheduled VM) the leg states queued meanwhile arrive in a
+burst, and the node's overdue timer fires among them. The node must step on none of the queued
+states: a step on each sends commands for control instants long gone, each in force for a
+millisecond. The callbacks are called here by hand in the orders a resume can bring them (the
+executor is not spun, so the node runs only when the test calls it, as a stopped process), and
+every command published is checked against the time it was published at.
+"""
+
+import collections
+import time
+
+from fes_common.testing import private_ros_domain
+from fes_msgs.msg import GaitReference, GaitSample, LegState
+import numpy as np
+import pytest
+from rclpy.parameter import Parameter
+
+from fes_controller.controller_node import ControllerNode, RESUME_MAX_STATE_AGE_STEPS
+
+PLANT_PERIOD_S = 0.01      # the plant's leg states, 100 Hz
+STATE_QUEUE_DEPTH = 10     # fes_common.qos.STATE_QOS: what is queued for the stopped node
+SUSPENSION_S = 0.3
+
+
+@pytest.fixture(scope='module')
+def ros_domain():
+    """A private ROS domain (FES_TEST_DOMAINS) and rclpy for this module."""
+    with private_ros_domain():
+        yield
+
+
+def _reference(stamp):
+    msg = GaitReference(preview_step_s=0.02, hip_angle_max_rad=0.4, knee_angle_max_rad=0.9)
+    msg.header.stamp = stamp
+    for k in range(31):
+        msg.sample.append(GaitSample(time_from_stamp_s=0.02 * k, hip_angle_rad=0.2,
+                                     knee_angle_rad=0.4 + 0.01 * k))
+    return msg
+
+
+def _leg(stamp):
+    msg = LegState(hip_angle_rad=0.1, thigh_angle_rad=0.1, knee_angle_rad=0.2)
+    msg.header.stamp = stamp
+    return msg
+
+
+def _seconds(stamp):
+    return stamp.sec + stamp.nanosec * 1e-9
+
+
+def _ticks(seconds):
+    """Yield every PLANT_PERIOD_S (on a schedule, not drifting) for ``seconds``."""
+    due = start = time.monotonic()
+    while due - start < seconds:
+        time.sleep(max(0.0, due - time.monotonic()))
+        yield
+        due += PLANT_PERIOD_S
+
+
+class _Resume:
+    """The controller node fed by hand: 100 Hz states, a suspension, a resume."""
+
+    def __init__(self):
+        self.node = ControllerNode(parameter_overrides=[Parameter('state_timeout_s',
+                                                                  value=0.1)])
+        self.published = []   # (node clock at the publish, s; the command's stamp, s)
+        publish = self.node.pub_exc.publish
+
+        def record(msg):
+            self.published.append((self._now_s(), _seconds(msg.header.stamp)))
+            publish(msg)
+
+        self.node.pub_exc.publish = record
+        self.steps = []       # stamps (s) of the leg states the node solved for
+        step = self.node.core.step
+
+        def solved(*args, **kwargs):
+            self.steps.append(self.node._leg_stamp_s)
+            return step(*args, **kwargs)
+
+        self.node.core.step = solved
+
+    def _now_s(self):
+        return self.node.get_clock().now().nanoseconds * 1e-9
+
+    def _state(self):
+        stamp = self.node.get_clock().now().to_msg()
+        return _reference(stamp), _leg(stamp)
+
+    def run(self, seconds):
+        """Deliver states and windows at 100 Hz as they are made (the node running)."""
+        for _ in _ticks(seconds):
+            ref, leg = self._state()
+            self.node._on_ref(ref)
+            self.node._on_leg(leg)
+
+    def suspend(self, seconds):
+        """Make states for ``seconds`` without delivering them; return the queued ones."""
+        queued = collections.deque(maxlen=STATE_QUEUE_DEPTH)
+        for _ in _ticks(seconds):
+            queued.append(self._state())
+        return list(queued)
+
+    def close(self):
+        self.node.destroy_node()
+
+
+@pytest.fixture
+def resume(ros_domain):
+    made = _Resume()
+    yield made
+    made.close()
+
+
+def _deliver(node, queued):
+    for ref, leg in queued:
+        node._on_ref(ref)
+        node._on_leg(leg)
+
+
+@pytest.mark.parametrize('order', ['timer_first', 'timer_amid_the_burst', 'states_first'])
+def test_a_resumed_node_steps_on_no_state_queued_while_it_was_stopped(resume, order):
+    node = resume.node
+    resume.run(1.0)
+    assert len(resume.steps) >= 20, 'the node did not step on the 100 Hz states'
+    assert all(now - stamp <= 0.012 for now, stamp in resume.published[-20:])
+    before_steps, before_published = len(resume.steps), len(resume.published)
+    last_stamp = resume.steps[-1]
+    queued = resume.suspend(SUSPENSION_S)
+    resumed_s = resume._now_s()
+    if order == 'timer_first':
+        node._on_tick()   # the overdue timer, then the queued states
+        _deliver(node, queued)
+    elif order == 'timer_amid_the_burst':
+        _deliver(node, queued[:3])
+        node._on_tick()
+        _deliver(node, queued[3:])
+    else:
+        _deliver(node, queued)
+        node._on_tick()
+    # The queued states are all too old to resume on (RESUME_MAX_STATE_AGE_STEPS), but perhaps
+    # the newest one.
+    queued_stamps = [_seconds(leg.header.stamp) for _, leg in queued]
+    max_age_s = RESUME_MAX_STATE_AGE_STEPS * node.settings.step_s
+    stale = [s for s in queued_stamps if resumed_s - s > max_age_s]
+    assert len(stale) >= STATE_QUEUE_DEPTH - 2
+    resume.run(0.2)
+    steps = resume.steps[before_steps:]
+    commands = resume.published[before_published:]
+    # No step, and no command, for a state queued too long before the resume.
+    assert not [s for s in steps if s in stale], (
+        f'stepped on {len([s for s in steps if s in stale])} states queued while stopped')
+    late = [(round(now - stamp, 3)) for now, stamp in commands if now - stamp > 0.025]
+    assert not late, f'commands published this long (s) after their stamps: {late}'
+    # The loop resumed: steps one step apart again, the first one accounting for the gap.
+    assert len(steps) >= 8
+    assert steps[0] - last_stamp >= SUSPENSION_S - 0.02
+    assert np.all(np.diff(steps[1:]) == pytest.approx(node.settings.step_s, abs=0.005))
