@@ -23,7 +23,7 @@ from pathlib import Path
 
 from fes_bags.reference_gait import default_gait_bag
 from fes_common import qos, topics
-from fes_common.realtime import (LOOP_NICENESS, LOOP_RT_PRIORITY, loop_priority,
+from fes_common.realtime import (LOOP_NICENESS, LOOP_RT_PRIORITY, loop_children_priority,
                                  low_latency_idle)
 from fes_model.gait_reference import load_reference_gait
 from fes_msgs.msg import ControllerDiagnostics
@@ -102,7 +102,7 @@ class ClosedLoopRun:
 
     def start(self):
         """Start the nodes and wait until they are up; reset the plant to the gait's start."""
-        with loop_priority(self.niceness, self.rt_priority):
+        with loop_children_priority(self.niceness, self.rt_priority):
             self._start_nodes()
         wait_for_nodes(self.probe, [*system.LOOP_NODE_NAMES, 'recorder'], 60.0, self.group)
         _reset_plant(self.probe, self.trajectory)
@@ -123,7 +123,7 @@ class ClosedLoopRun:
         injecting a failure).
         """
         group = self.group
-        with loop_priority(self.niceness, self.rt_priority):
+        with loop_children_priority(self.niceness, self.rt_priority):
             player = group.start_spec(next(n for n in self.nodes if n.name == 'gait_player'))
         # The player ends by itself: check_alive() must not take its exit for a crash (it
         # could end between alive() and check_alive()); its exit code is checked below.
@@ -151,7 +151,8 @@ def run_subject(subject, run_dir, gait_bag, probe, transport='mock', serial_port
     """Run the closed loop for one subject; return the path of the recorded bag.
 
     ``niceness`` and ``rt_priority`` are the priority the loop's processes start with
-    (:func:`loop_priority`).
+    (:func:`fes_common.realtime.loop_children_priority`: set up at ``niceness``, then
+    real-time).
 
     Raises
     ------

@@ -14,6 +14,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from fes_common.realtime import LOOP_RT_PRIORITY_ENV
 from fes_common.testing import child_env, executable_path
 import rclpy
 
@@ -62,6 +63,11 @@ class ProcessGroup:
         log_path = self.log_dir / f'{name}.log'
         log_file = open(log_path, 'w', buffering=1)
         proc_env = dict(self.env)
+        # The loop's real-time request is the one of the block the child starts in
+        # (fes_common.realtime.loop_children_priority), not of the group's creation.
+        proc_env.pop(LOOP_RT_PRIORITY_ENV, None)
+        if LOOP_RT_PRIORITY_ENV in os.environ:
+            proc_env[LOOP_RT_PRIORITY_ENV] = os.environ[LOOP_RT_PRIORITY_ENV]
         if env:
             proc_env.update(env)
         popen = subprocess.Popen([str(c) for c in cmd], stdout=log_file,

@@ -188,7 +188,7 @@ def main(args=None):
         return 0
     return run_node_main('live_view', LiveViewNode, split_ros_args(argv)[1],
                          finish=lambda node, _stop: node.stop_server(),
-                         errors=((RuntimeError, 1),))
+                         errors=((RuntimeError, 1),), realtime=False)
 
 
 if __name__ == '__main__':

@@ -9,7 +9,9 @@
   once its shutdown is complete.
 - :func:`run_node_main` is the whole ``main()`` of every node of the suite (plant,
   controller, stimulator bridge, gait player, player, recorder, live view) built on those two:
-  make the node, run it until a stop signal, shut it down to its end, exit 0, however many
+  make the node, enter the real-time scheduling its parent asked for
+  (:func:`fes_common.realtime.enter_loop_priority`), run it until a stop signal, shut it down
+  to its end, exit 0, however many
   SIGINT/SIGTERM arrive (Ctrl-C under ``ros2 launch`` delivers two: the terminal's process
   group signal and the one launch forwards).
 - :func:`use_sim_time_change_refused` for a node whose timing is fixed at start: the answer
@@ -25,6 +27,8 @@ import rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.experimental import EventsExecutor
 from rclpy.signals import SignalHandlerOptions
+
+from fes_common.realtime import enter_loop_priority
 
 
 def split_ros_args(argv):
@@ -142,7 +146,7 @@ def spin_events_until_stopped(node, stop, period_s=0.05):
 
 
 def run_node_main(label, make_node, ros_args, *, run=spin_until_stopped, finish=None,
-                  errors=(), interruptible_start=True, freeze_gc=False):
+                  errors=(), interruptible_start=True, freeze_gc=False, realtime=True):
     """Run one node as a program's ``main()``: build, run until stopped, shut down; exit code.
 
     rclpy is initialised without its signal handlers (:func:`init_with_stop_request`): SIGINT,
@@ -179,6 +183,10 @@ def run_node_main(label, make_node, ros_args, *, run=spin_until_stopped, finish=
         (``gc.freeze``). For the real-time nodes: models, solvers and compiled functions are
         ~50 000 objects, and a full collection of them took 13 ms idle (more under load), a
         pause in the middle of the control loop.
+    realtime : bool
+        True: once the node is built, enter the real-time scheduling the parent asked for
+        (``FES_LOOP_RT_PRIORITY``, :func:`fes_common.realtime.enter_loop_priority`). False for
+        a program outside the loop (the live view).
 
     Returns
     -------
@@ -195,6 +203,10 @@ def run_node_main(label, make_node, ros_args, *, run=spin_until_stopped, finish=
         if freeze_gc:
             gc.collect()
             gc.freeze()
+        # Set up: now the real-time scheduling a parent asked for (FES_LOOP_RT_PRIORITY,
+        # fes_common.realtime.loop_children_priority), not during the start's imports and builds.
+        if realtime:
+            enter_loop_priority()
         run(node, stop)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass

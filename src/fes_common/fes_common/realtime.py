@@ -1,16 +1,20 @@
 """The real-time loop's scheduling priority and idle latency (pure, no rclpy).
 
-:func:`loop_priority` starts the loop's processes (plant, controller, stimulator bridge, the
-benchmarks standing in for them) above batch work: real-time round robin where permitted
-(CAP_SYS_NICE, or root in a container that allows it), else niceness -10, else unchanged with a
-note. :func:`low_latency_idle` keeps idle CPUs from sleeping while the loop runs (the PM QoS
-request of real-time Linux practice, as ``cyclictest`` makes it). Both are used by ``make demo``
-(:mod:`fes_bringup.demo`), the loop and bridge benchmarks.
+:func:`loop_priority` raises the calling thread (and the child processes it starts) above
+batch work: real-time round robin where permitted (CAP_SYS_NICE, or root in a container that
+allows it), else niceness -10, else unchanged with a note; the loop and bridge benchmarks run
+in it. :func:`loop_children_priority` starts the loop's processes (plant, controller,
+stimulator bridge, recorder, gait player, emulator: ``make demo`` and the system tests) at that
+niceness and lets each enter real-time scheduling once it is set up (:func:`enter_loop_priority`,
+called by ``fes_common.node_main.run_node_main``). :func:`low_latency_idle` keeps idle CPUs
+from sleeping while the loop runs (the PM QoS request of real-time Linux practice, as
+``cyclictest`` makes it).
 """
 
 import contextlib
 import os
 import struct
+import sys
 
 # Niceness the loop's processes are started with (Linux: -20 highest .. 19 lowest). A wall-clock
 # control loop competing with batch work on a small machine stalls for 100-400 ms at the default
@@ -58,6 +62,96 @@ def loop_priority(niceness, rt_priority=0):
             os.sched_setscheduler(0, before_policy, before_param)
         elif applied == 'nice':
             os.setpriority(os.PRIO_PROCESS, 0, before_nice)
+
+
+#: Environment variable by which :func:`loop_children_priority` asks the processes it starts
+#: to enter real-time round robin scheduling at this priority once set up
+#: (:func:`enter_loop_priority`).
+LOOP_RT_PRIORITY_ENV = 'FES_LOOP_RT_PRIORITY'
+
+
+def _realtime_permitted(rt_priority):
+    """Return whether this thread may enter real-time round robin at ``rt_priority``."""
+    if not hasattr(os, 'SCHED_RR'):
+        return False
+    before_policy, before_param = os.sched_getscheduler(0), os.sched_getparam(0)
+    try:
+        os.sched_setscheduler(0, os.SCHED_RR, os.sched_param(int(rt_priority)))
+    except OSError:
+        return False
+    os.sched_setscheduler(0, before_policy, before_param)
+    return True
+
+
+@contextlib.contextmanager
+def loop_children_priority(niceness, rt_priority=0):
+    """Start the loop's processes inside the block: set up at ``niceness``, then real-time.
+
+    A process started at a real-time priority holds a CPU through its whole start (imports, a
+    controller building its solver: seconds), and with the loop's processes starting together
+    on 2 cores the kernel's own workers (SCHED_OTHER) get no CPU: the bytes of a pty (and of a
+    USB serial port) wait in the tty layer. Measured here (2026-12-22, 6.18 kernel): a pty round
+    trip between two real-time threads took up to 741 ms while two real-time busy processes
+    ran, 1.4 ms without them; the stimulator bridge's device acks then time out (100 ms) and it
+    faults (a system test failed so, at the start of the loop and once mid-start). So the
+    children start at ``niceness`` (:func:`loop_priority` without ``rt_priority``) with
+    ``FES_LOOP_RT_PRIORITY`` (:data:`LOOP_RT_PRIORITY_ENV`) in their environment when real-time
+    scheduling is permitted here, and each enters it once set up (:func:`enter_loop_priority`).
+    Yields what the children get: 'realtime', 'nice' or None.
+    """
+    realtime = bool(rt_priority) and _realtime_permitted(rt_priority)
+    saved = os.environ.get(LOOP_RT_PRIORITY_ENV)
+    if realtime:
+        os.environ[LOOP_RT_PRIORITY_ENV] = str(int(rt_priority))
+    else:
+        os.environ.pop(LOOP_RT_PRIORITY_ENV, None)
+    try:
+        with loop_priority(niceness) as applied:
+            yield 'realtime' if realtime else applied
+    finally:
+        if saved is None:
+            os.environ.pop(LOOP_RT_PRIORITY_ENV, None)
+        else:
+            os.environ[LOOP_RT_PRIORITY_ENV] = saved
+
+
+def enter_loop_priority(environ=None, task_dir='/proc/self/task'):
+    """Enter the real-time scheduling the parent asked for, on every thread of this process.
+
+    Called by a loop process once it is set up (``run_node_main``, the emulator): with
+    :data:`LOOP_RT_PRIORITY_ENV` set, every thread of the process (the middleware's included;
+    threads started later inherit it from their creator) enters real-time round robin at that
+    priority. Returns the priority entered, or None: not asked, or not possible (a note on
+    stderr naming why; the process then runs on at its niceness).
+    """
+    environ = os.environ if environ is None else environ
+    value = environ.get(LOOP_RT_PRIORITY_ENV, '')
+    if not value:
+        return None
+    try:
+        priority = int(value)
+        if not 1 <= priority <= 99:
+            raise ValueError
+    except ValueError:
+        print(f'note: {LOOP_RT_PRIORITY_ENV}={value!r} is not a priority in 1..99; running at '
+              'the default scheduling', file=sys.stderr, flush=True)
+        return None
+    try:
+        tids = [int(name) for name in os.listdir(task_dir)]
+    except OSError as err:
+        print(f'note: cannot list the threads in {task_dir} ({err}); running at the default '
+              'scheduling', file=sys.stderr, flush=True)
+        return None
+    for tid in tids:
+        try:
+            os.sched_setscheduler(tid, os.SCHED_RR, os.sched_param(priority))
+        except ProcessLookupError:
+            continue          # the thread ended meanwhile
+        except OSError as err:
+            print(f'note: cannot enter real-time scheduling at priority {priority} ({err}); '
+                  'running at the default scheduling', file=sys.stderr, flush=True)
+            return None
+    return priority
 
 
 #: Linux's PM QoS device: while a process holds it open with a latency of 0 written, idle CPUs

@@ -247,3 +247,68 @@ def test_low_latency_idle_holds_a_zero_request_for_the_block_only(tmp_path, caps
         with realtime.low_latency_idle(str(tmp_path / 'missing' / 'device')) as held:
             assert not held and opened == []
     assert 'cannot hold' in capsys.readouterr().out
+
+
+# A child reporting its scheduling at its start, then entering the loop's priority with two
+# threads running (the middleware's stand-in) and reporting every thread's scheduling.
+PRIORITY_CHILD = textwrap.dedent("""
+    import os, threading, time
+    from fes_common.realtime import enter_loop_priority
+    print('start', os.sched_getscheduler(0), flush=True)
+    done = threading.Event()
+    threads = [threading.Thread(target=done.wait) for _ in range(2)]
+    for t in threads:
+        t.start()
+    print('entered', enter_loop_priority(), flush=True)
+    for tid in sorted(int(n) for n in os.listdir('/proc/self/task')):
+        print('thread', os.sched_getscheduler(tid), os.sched_getparam(tid).sched_priority,
+              flush=True)
+    done.set()
+    """)
+
+
+def _priority_child():
+    out = subprocess.run([sys.executable, '-c', PRIORITY_CHILD], env=child_env(), text=True,
+                         capture_output=True, timeout=60, check=True)
+    lines = [line.split() for line in out.stdout.splitlines()]
+    return lines, out.stderr
+
+
+def test_loop_children_start_at_the_default_policy_and_enter_real_time_once_set_up():
+    """The loop's processes start outside real-time scheduling, then enter it on every thread.
+
+    Started inside a real-time block (loop_priority with rt_priority) a child would inherit
+    real-time scheduling for its whole start, the imports included, which starves the
+    kernel's tty workers on a small machine (loop_children_priority). Where this machine does
+    not permit real-time scheduling the block says so and the children ask for nothing.
+    """
+    permitted = realtime._realtime_permitted(7)
+    before = os.environ.get(realtime.LOOP_RT_PRIORITY_ENV)
+    with realtime.loop_children_priority(None, 7) as applied:
+        lines, err = _priority_child()
+    assert os.environ.get(realtime.LOOP_RT_PRIORITY_ENV) == before   # restored
+    assert os.sched_getscheduler(0) == os.SCHED_OTHER                  # this thread untouched
+    assert lines[0] == ['start', str(os.SCHED_OTHER)]
+    threads = [line[1:] for line in lines if line[0] == 'thread']
+    assert len(threads) >= 3
+    if permitted:
+        assert applied == 'realtime'
+        assert lines[1] == ['entered', '7']
+        assert threads == [[str(os.SCHED_RR), '7']] * len(threads)
+    else:
+        assert applied is None
+        assert lines[1] == ['entered', 'None']
+        assert all(t[0] == str(os.SCHED_OTHER) for t in threads)
+
+
+def test_enter_loop_priority_asks_nothing_without_the_variable_and_names_bad_values(capsys):
+    assert realtime.enter_loop_priority(environ={}) is None
+    for bad in ('0', '100', 'high'):
+        assert realtime.enter_loop_priority(
+            environ={realtime.LOOP_RT_PRIORITY_ENV: bad}) is None
+        assert f'{realtime.LOOP_RT_PRIORITY_ENV}={bad!r} is not a priority' in (
+            capsys.readouterr().err)
+    assert realtime.enter_loop_priority(environ={realtime.LOOP_RT_PRIORITY_ENV: '5'},
+                                        task_dir='/nonexistent/task') is None
+    assert 'cannot list the threads' in capsys.readouterr().err
+    assert os.sched_getscheduler(0) == os.SCHED_OTHER

@@ -1,5 +1,8 @@
 """Test fixtures of fes_controller: a tiny stand-in leg and synthetic gait (tests only).
 
+For the node's tests: a private ROS domain per module (``ros_domain``) and the node's inputs of
+one instant (``node_inputs``: a gait window and a leg state away from it, so it stimulates).
+
 The stand-in follows the ``fes_model.dynamics.LegModel`` contract (state layout, CasADi function
 signatures, ``delay_s`` and ``pole_hz``) with a simple two-link pendulum. It exists so the
 optimizer can be tested against a model it does not own and whose answers are known here; the
@@ -7,6 +10,8 @@ shipped code always predicts with ``fes_model``.
 """
 
 import casadi as ca
+from fes_common.testing import private_ros_domain
+from fes_msgs.msg import GaitReference, GaitSample, LegState
 import numpy as np
 import pytest
 
@@ -130,3 +135,29 @@ def standin_model():
 def gait():
     """Synthetic smooth gait of two cycles."""
     return synthetic_gait()
+
+
+@pytest.fixture(scope='module')
+def ros_domain():
+    """Run the module's tests on a private ROS domain (FES_TEST_DOMAINS), rclpy initialised."""
+    with private_ros_domain():
+        yield
+
+
+def _node_inputs(stamp):
+    reference = GaitReference(preview_step_s=0.02, hip_angle_max_rad=0.4,
+                              knee_angle_max_rad=0.9)
+    reference.header.stamp = stamp
+    for k in range(31):
+        reference.sample.append(GaitSample(time_from_stamp_s=0.02 * k, hip_angle_rad=0.2,
+                                           knee_angle_rad=0.4 + 0.01 * k))
+    # Away from the reference (knee extended), so the controller stimulates.
+    leg = LegState(hip_angle_rad=0.1, thigh_angle_rad=0.1, knee_angle_rad=0.2)
+    leg.header.stamp = stamp
+    return reference, leg
+
+
+@pytest.fixture(scope='session')
+def node_inputs():
+    """Return ``inputs(stamp)``: the node's gait window and leg state stamped ``stamp``."""
+    return _node_inputs

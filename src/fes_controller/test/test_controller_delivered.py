@@ -9,11 +9,9 @@ commanded (the exact pulses of the recruitment curves), then for another stamp.
 import time
 
 from fes_common import qos, topics
-from fes_common.testing import private_ros_domain
 from fes_model.profile import load_profile
 from fes_model.recruitment import stimulation_from_excitation
-from fes_msgs.msg import GaitReference, GaitSample, LegState, MuscleExcitation, \
-    StimulationCommand
+from fes_msgs.msg import GaitReference, LegState, MuscleExcitation, StimulationCommand
 import numpy as np
 import pytest
 import rclpy
@@ -21,29 +19,6 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 
 from fes_controller.controller_node import ControllerNode
-
-
-@pytest.fixture(scope='module')
-def ros_domain():
-    """A private ROS domain (FES_TEST_DOMAINS) and rclpy for this module."""
-    with private_ros_domain():
-        yield
-
-
-def _reference(stamp):
-    msg = GaitReference(preview_step_s=0.02, hip_angle_max_rad=0.4, knee_angle_max_rad=0.9)
-    msg.header.stamp = stamp
-    for k in range(31):
-        msg.sample.append(GaitSample(time_from_stamp_s=0.02 * k, hip_angle_rad=0.2,
-                                     knee_angle_rad=0.4 + 0.01 * k))
-    return msg
-
-
-def _leg(stamp):
-    # Away from the reference (knee extended), so the controller stimulates.
-    msg = LegState(hip_angle_rad=0.1, thigh_angle_rad=0.1, knee_angle_rad=0.2)
-    msg.header.stamp = stamp
-    return msg
 
 
 def _delivered(stamp, excitation, profile):
@@ -62,7 +37,8 @@ def _delivered(stamp, excitation, profile):
 class _Rig:
     """The controller node and a probe publishing its inputs, on one executor."""
 
-    def __init__(self, **params):
+    def __init__(self, node_inputs, **params):
+        self.node_inputs = node_inputs
         # No zero for a stale state while the test answers (the leg states stop after the
         # command it answers; that zero would be a push of its own).
         params.setdefault('state_timeout_s', 5.0)
@@ -96,8 +72,9 @@ class _Rig:
         end = time.monotonic() + timeout_s
         while time.monotonic() < end:
             stamp = self.probe.get_clock().now().to_msg()
-            self.ref_pub.publish(_reference(stamp))
-            self.leg_pub.publish(_leg(stamp))
+            reference, leg = self.node_inputs(stamp)
+            self.ref_pub.publish(reference)
+            self.leg_pub.publish(leg)
             self.spin(0.01)
             if not self.commands or max(self.commands[-1].excitation) <= 0.02:
                 continue
@@ -113,11 +90,11 @@ class _Rig:
 
 
 @pytest.fixture
-def rig(ros_domain):
+def rig(ros_domain, node_inputs):
     made = []
 
     def make(**params):
-        made.append(_Rig(**params))
+        made.append(_Rig(node_inputs, **params))
         return made[-1]
 
     yield make

@@ -14,7 +14,7 @@ import time
 
 from builtin_interfaces.msg import Time
 from fes_common import qos, topics
-from fes_common.testing import NodeProcess, private_ros_domain, wait_until
+from fes_common.testing import NodeProcess, wait_until
 from fes_msgs.msg import ControllerDiagnostics, GaitReference, GaitSample, LegState, \
     MuscleExcitation
 import pytest
@@ -26,13 +26,6 @@ PARAMS = Path(__file__).resolve().parents[3] / 'config' / 'params' / 'able_bodie
 PERIOD_S = 0.01          # the player's and the plant's rate here: 100 Hz
 PREVIEW = 31             # samples 20 ms apart: 0.6 s, more than the 0.5 s horizon
 COLD_ITERATIONS = 8      # a cold start takes 10 Gauss-Newton iterations, a warm step 1-4
-
-
-@pytest.fixture(scope='module')
-def ros_domain():
-    """A private ROS domain (FES_TEST_DOMAINS) and rclpy for this module."""
-    with private_ros_domain():
-        yield
 
 
 def _time_msg(t_s):

@@ -11,8 +11,6 @@ every command published is checked against the time it was published at.
 import collections
 import time
 
-from fes_common.testing import private_ros_domain
-from fes_msgs.msg import GaitReference, GaitSample, LegState
 import numpy as np
 import pytest
 from rclpy.parameter import Parameter
@@ -22,28 +20,6 @@ from fes_controller.controller_node import ControllerNode, RESUME_MAX_STATE_AGE_
 PLANT_PERIOD_S = 0.01      # the plant's leg states, 100 Hz
 STATE_QUEUE_DEPTH = 10     # fes_common.qos.STATE_QOS: what is queued for the stopped node
 SUSPENSION_S = 0.3
-
-
-@pytest.fixture(scope='module')
-def ros_domain():
-    """A private ROS domain (FES_TEST_DOMAINS) and rclpy for this module."""
-    with private_ros_domain():
-        yield
-
-
-def _reference(stamp):
-    msg = GaitReference(preview_step_s=0.02, hip_angle_max_rad=0.4, knee_angle_max_rad=0.9)
-    msg.header.stamp = stamp
-    for k in range(31):
-        msg.sample.append(GaitSample(time_from_stamp_s=0.02 * k, hip_angle_rad=0.2,
-                                     knee_angle_rad=0.4 + 0.01 * k))
-    return msg
-
-
-def _leg(stamp):
-    msg = LegState(hip_angle_rad=0.1, thigh_angle_rad=0.1, knee_angle_rad=0.2)
-    msg.header.stamp = stamp
-    return msg
 
 
 def _seconds(stamp):
@@ -62,7 +38,8 @@ def _ticks(seconds):
 class _Resume:
     """The controller node fed by hand: 100 Hz states, a suspension, a resume."""
 
-    def __init__(self):
+    def __init__(self, node_inputs):
+        self.node_inputs = node_inputs
         self.node = ControllerNode(parameter_overrides=[Parameter('state_timeout_s',
                                                                   value=0.1)])
         self.published = []   # (node clock at the publish, s; the command's stamp, s)
@@ -86,8 +63,7 @@ class _Resume:
         return self.node.get_clock().now().nanoseconds * 1e-9
 
     def _state(self):
-        stamp = self.node.get_clock().now().to_msg()
-        return _reference(stamp), _leg(stamp)
+        return self.node_inputs(self.node.get_clock().now().to_msg())
 
     def run(self, seconds):
         """Deliver states and windows at 100 Hz as they are made (the node running)."""
@@ -108,8 +84,8 @@ class _Resume:
 
 
 @pytest.fixture
-def resume(ros_domain):
-    made = _Resume()
+def resume(ros_domain, node_inputs):
+    made = _Resume(node_inputs)
     yield made
     made.close()
 
