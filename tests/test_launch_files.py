@@ -227,3 +227,12 @@ def test_node_spec_command_line_is_the_ros2_run_form():
                          '/p.yaml', '-p', 'a:=true', '-p', 'b:=0.5', '-p', "c:=[u, 'v:/w']",
                          '-r', '/in:=/out')
     assert spec.parameter_dict() == {'a': True, 'b': 0.5, 'c': ['u', 'v:/w']}
+
+
+def test_the_gait_player_waits_for_the_loop_and_the_nodes_asked_for(tmp_path):
+    """A stall test's probe is awaited too: it times the stall from the first window's stamp."""
+    loop = ['plant', 'controller', 'stimulator_bridge:/fes/excitation']
+    nodes = system.closed_loop(run_dir=tmp_path / 'a', player_waits_for=('stall_probe',))
+    assert list(nodes[-1].parameter_dict()['wait_for_nodes']) == [*loop, 'stall_probe']
+    nodes = system.closed_loop(run_dir=tmp_path / 'b')
+    assert list(nodes[-1].parameter_dict()['wait_for_nodes']) == loop

@@ -71,7 +71,7 @@ class ClosedLoopRun:
 
     def __init__(self, subject, run_dir, gait_bag, probe, transport='mock', serial_port='',
                  preview_horizon_s=0.6, preview_step_s=None, niceness=LOOP_NICENESS,
-                 lead_in_s=0.5, rt_priority=LOOP_RT_PRIORITY):
+                 lead_in_s=0.5, rt_priority=LOOP_RT_PRIORITY, player_waits_for=()):
         self.subject = subject
         self.run_dir = Path(run_dir)
         self.bag_dir = self.run_dir / 'bag'
@@ -97,7 +97,7 @@ class ClosedLoopRun:
         self.nodes = system.closed_loop(
             subject, transport, serial_port, gait_bag, record=True, run_dir=self.run_dir,
             preview_horizon_s=preview_horizon_s, preview_step_s=preview_step_s,
-            lead_in_s=lead_in_s, trajectory=self.trajectory)
+            lead_in_s=lead_in_s, trajectory=self.trajectory, player_waits_for=player_waits_for)
         self.codes = {}
 
     def start(self):

@@ -96,7 +96,11 @@ def run_with_stall(run_dir, gait_bag, probe, stall_s=None, at_s=0.0):
         or None).
     """
     name = 'no_stall' if stall_s is None else f'stall_{int(stall_s * 1e3)}ms'
-    run = ClosedLoopRun(SUBJECT, run_dir / name, gait_bag, probe)
+    # The gait player waits for the probe too: the stall is timed from the first window's stamp
+    # (the trial start), and a probe that matched the player late took a later window's
+    # (a 300 ms stall meant for 0.22 s came at 0.91 s, after the stance, in a suite run).
+    run = ClosedLoopRun(SUBJECT, run_dir / name, gait_bag, probe,
+                        player_waits_for=() if stall_s is None else (probe.get_name(),))
     stall = None if stall_s is None else Stall(run, probe, stall_s, at_s)
     try:
         run.start()

@@ -324,7 +324,8 @@ def run_directory(output_dir, name=None) -> Path:
 def closed_loop(subject='able_bodied', transport='mock', serial_port='', gait_bag='',
                 record=True, output_dir='~/fes_runs', live_view_on=False,
                 live_view_port=LIVE_VIEW_PORT, run_dir=None, preview_horizon_s=0.6,
-                preview_step_s=None, lead_in_s=LEAD_IN_S, trajectory=None) -> tuple:
+                preview_step_s=None, lead_in_s=LEAD_IN_S, trajectory=None,
+                player_waits_for=()) -> tuple:
     """Describe the whole closed loop of one subject, in start order (the gait player last).
 
     Recorder (``record``), emulator (``transport='serial_emulator'``), plant, stimulator bridge,
@@ -333,7 +334,8 @@ def closed_loop(subject='able_bodied', transport='mock', serial_port='', gait_ba
     solver is built) and the bridge to the excitations. The plant starts at the gait's first
     sample. The run's files go to ``run_dir`` (default: a new
     ``<output_dir>/<date-time>/<subject>``, created here): the bag in ``bag/``, the emulator's
-    pty link.
+    pty link. ``player_waits_for``: further nodes whose subscription to the gait the player
+    awaits (a test's probe that must see the first window, whose stamp is the trial start).
 
     Raises
     ------
@@ -371,7 +373,8 @@ def closed_loop(subject='able_bodied', transport='mock', serial_port='', gait_ba
     player = {'bag': str(bag), 'exit_at_end': True, 'preview_horizon_s': float(preview_horizon_s),
               'lead_in_s': float(lead_in_s), 'wait_for_subscribers_s': GAIT_WAIT_S,
               'wait_for_nodes': ('plant', 'controller',
-                                 f'stimulator_bridge:{topics.EXCITATION}')}
+                                 f'stimulator_bridge:{topics.EXCITATION}',
+                                 *player_waits_for)}
     if preview_step_s is not None:
         player['preview_step_s'] = float(preview_step_s)
     nodes.append(replace(gait_player(**player), ends_system=True))
