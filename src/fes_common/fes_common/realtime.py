@@ -118,7 +118,8 @@ def loop_children_priority(niceness, rt_priority=0):
 def enter_loop_priority(environ=None, task_dir='/proc/self/task'):
     """Enter the real-time scheduling the parent asked for, on every thread of this process.
 
-    Called by a loop process once it is set up (``run_node_main``, the emulator): with
+    Called by a loop process once it is set up (``run_node_main``; the emulator reads the
+    variable itself, ``fes_stimulator_bridge.emulator.raise_priority``, one above it): with
     :data:`LOOP_RT_PRIORITY_ENV` set, every thread of the process (the middleware's included;
     threads started later inherit it from their creator) enters real-time round robin at that
     priority. Returns the priority entered, or None: not asked, or not possible (a note on
