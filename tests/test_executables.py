@@ -11,6 +11,7 @@ from fes_bringup.launch import (LaunchError, ProcessGroup, wait_for_message, wai
                                 wait_for_nodes)
 from fes_bringup.system import params_file
 from fes_common import qos
+from fes_common.realtime import LOOP_RT_PRIORITY_ENV
 from fes_common.testing import child_env
 from fes_msgs.msg import ControllerDiagnostics
 
@@ -92,3 +93,24 @@ def test_wait_for_message_returns_the_first_message(ros_node):
     finally:
         ros_node.destroy_timer(timer)
     assert msg.status == 3
+
+
+def test_group_builds_each_child_environment_when_it_starts(tmp_path, monkeypatch):
+    """A child gets the environment of its start: the group's and its own extras on top.
+
+    The loop's real-time request (``FES_LOOP_RT_PRIORITY``) is set only inside the block its
+    processes start in (``loop_children_priority``), after the group was made: a child started
+    inside the block gets it, one started after the block does not.
+    """
+    monkeypatch.delenv(LOOP_RT_PRIORITY_ENV, raising=False)
+    group = ProcessGroup(tmp_path, env={'FES_TEST_GROUP': 'group', 'FES_TEST_OWN': 'group'})
+    show = ['sh', '-c', f'echo "${LOOP_RT_PRIORITY_ENV}|$FES_TEST_GROUP|$FES_TEST_OWN"']
+    monkeypatch.setenv(LOOP_RT_PRIORITY_ENV, '9')
+    inside = group.start('inside', show, env={'FES_TEST_OWN': 'own'})
+    monkeypatch.delenv(LOOP_RT_PRIORITY_ENV)
+    after = group.start('after', show)
+    for proc in (inside, after):
+        assert proc.popen.wait(timeout=30) == 0
+        group.stop(proc)
+    assert inside.log_path.read_text().strip() == '9|group|own'
+    assert after.log_path.read_text().strip() == '|group|group'

@@ -14,7 +14,6 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from fes_common.realtime import LOOP_RT_PRIORITY_ENV
 from fes_common.testing import child_env, executable_path
 import rclpy
 
@@ -55,21 +54,17 @@ class ProcessGroup:
     def __init__(self, log_dir, env=None):
         self.log_dir = Path(log_dir)
         self.log_dir.mkdir(parents=True, exist_ok=True)
-        self.env = child_env(env)
+        # Each child's environment is built when it starts (start), from the environment of
+        # that moment: the loop's real-time request is the one of the block the child starts
+        # in (fes_common.realtime.loop_children_priority), not of the group's creation.
+        self.extra_env = dict(env or {})
         self.processes = []
 
     def start(self, name, cmd, env=None) -> ManagedProcess:
         """Start ``cmd`` (a list) with its output in ``<log_dir>/<name>.log``."""
         log_path = self.log_dir / f'{name}.log'
         log_file = open(log_path, 'w', buffering=1)
-        proc_env = dict(self.env)
-        # The loop's real-time request is the one of the block the child starts in
-        # (fes_common.realtime.loop_children_priority), not of the group's creation.
-        proc_env.pop(LOOP_RT_PRIORITY_ENV, None)
-        if LOOP_RT_PRIORITY_ENV in os.environ:
-            proc_env[LOOP_RT_PRIORITY_ENV] = os.environ[LOOP_RT_PRIORITY_ENV]
-        if env:
-            proc_env.update(env)
+        proc_env = child_env({**self.extra_env, **(env or {})})
         popen = subprocess.Popen([str(c) for c in cmd], stdout=log_file,
                                  stderr=subprocess.STDOUT, env=proc_env,
                                  start_new_session=True)

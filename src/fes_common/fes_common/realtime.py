@@ -115,15 +115,13 @@ def loop_children_priority(niceness, rt_priority=0):
             os.environ[LOOP_RT_PRIORITY_ENV] = saved
 
 
-def enter_loop_priority(environ=None, task_dir='/proc/self/task'):
-    """Enter the real-time scheduling the parent asked for, on every thread of this process.
+def asked_loop_priority(environ=None):
+    """Return the real-time priority a parent asked the loop's processes to enter, or None.
 
-    Called by a loop process once it is set up (``run_node_main``; the emulator reads the
-    variable itself, ``fes_stimulator_bridge.emulator.raise_priority``, one above it): with
-    :data:`LOOP_RT_PRIORITY_ENV` set, every thread of the process (the middleware's included;
-    threads started later inherit it from their creator) enters real-time round robin at that
-    priority. Returns the priority entered, or None: not asked, or not possible (a note on
-    stderr naming why; the process then runs on at its niceness).
+    Reads :data:`LOOP_RT_PRIORITY_ENV` of ``environ`` (default: this process's environment),
+    as set by :func:`loop_children_priority` or by hand (``FES_LOOP_RT_PRIORITY=10 ros2 launch
+    ...``). None when it is unset or empty, and, with a note on stderr naming the value, when it
+    is not a priority in 1..99.
     """
     environ = os.environ if environ is None else environ
     value = environ.get(LOOP_RT_PRIORITY_ENV, '')
@@ -134,8 +132,24 @@ def enter_loop_priority(environ=None, task_dir='/proc/self/task'):
         if not 1 <= priority <= 99:
             raise ValueError
     except ValueError:
-        print(f'note: {LOOP_RT_PRIORITY_ENV}={value!r} is not a priority in 1..99; running at '
-              'the default scheduling', file=sys.stderr, flush=True)
+        print(f'note: {LOOP_RT_PRIORITY_ENV}={value!r} is not a priority in 1..99; ignored (no '
+              'real-time priority asked)', file=sys.stderr, flush=True)
+        return None
+    return priority
+
+
+def enter_loop_priority(environ=None, task_dir='/proc/self/task'):
+    """Enter the real-time scheduling the parent asked for, on every thread of this process.
+
+    Called by a loop process once it is set up (``run_node_main``; the emulator takes one
+    above the same :func:`asked_loop_priority`, ``fes_stimulator_bridge.emulator``): with
+    :data:`LOOP_RT_PRIORITY_ENV` set, every thread of the process (the middleware's included;
+    threads started later inherit it from their creator) enters real-time round robin at that
+    priority. Returns the priority entered, or None: not asked, or not possible (a note on
+    stderr naming why; the process then runs on at its niceness).
+    """
+    priority = asked_loop_priority(environ)
+    if priority is None:
         return None
     try:
         tids = [int(name) for name in os.listdir(task_dir)]

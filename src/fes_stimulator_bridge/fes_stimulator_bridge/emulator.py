@@ -33,7 +33,7 @@ import time
 import tty
 from typing import List, Optional
 
-from fes_common.realtime import LOOP_RT_PRIORITY_ENV
+from fes_common.realtime import asked_loop_priority
 
 from fes_stimulator_bridge import sciencemode2 as sm2
 from fes_stimulator_bridge.device import FAULTS, RehaStim2Device
@@ -176,11 +176,11 @@ def raise_priority() -> str:
     """
     try:
         priority = 1
-        asked = os.environ.get(LOOP_RT_PRIORITY_ENV, '')
-        if asked.isdigit() and 1 <= int(asked) <= 99:
+        asked = asked_loop_priority()
+        if asked is not None:
             # The loop's processes enter real-time at this priority once set up
             # (fes_common.realtime.loop_children_priority): one above them.
-            priority = min(int(asked) + 1, os.sched_get_priority_max(os.SCHED_RR))
+            priority = min(asked + 1, os.sched_get_priority_max(os.SCHED_RR))
         elif os.sched_getscheduler(0) in (os.SCHED_RR, os.SCHED_FIFO):
             # Inherited (the demo runs the loop at a real-time priority): one above it, or a
             # busy loop process at the same priority holds a CPU for a whole 100 ms RR slice.

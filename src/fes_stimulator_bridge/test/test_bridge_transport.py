@@ -4,8 +4,12 @@ The tests taking ``serial_protocol`` (conftest.py) run for ScienceMode2 and Scie
 """
 
 import os
+import subprocess
+import sys
 import time
 
+from fes_common.realtime import _realtime_permitted, LOOP_RT_PRIORITY_ENV
+from fes_common.testing import child_env
 from fes_model.profile import RecruitmentCalibration
 import pytest
 
@@ -224,3 +228,27 @@ def test_serial_open_fails_cleanly_without_a_device(tmp_path, serial_protocol):
             t.open(CFG)
     finally:
         emu.stop()
+
+
+EMULATOR_PRIORITY_CHILD = ('import os; from fes_stimulator_bridge.emulator import raise_priority; '
+                           'print(raise_priority()); '
+                           'print(os.sched_getscheduler(0), os.sched_getparam(0).sched_priority)')
+
+
+@pytest.mark.parametrize('asked,expected', [('10', 11), ('high', 1)])
+def test_emulator_takes_one_above_the_loop_priority_asked(asked, expected):
+    """The emulator answers ahead of the loop: one above ``FES_LOOP_RT_PRIORITY``.
+
+    A value that is no priority is named on stderr and ignored (the lowest real-time priority).
+    Where real-time scheduling is not permitted the emulator says what it got instead.
+    """
+    out = subprocess.run([sys.executable, '-c', EMULATOR_PRIORITY_CHILD],
+                         env=child_env({LOOP_RT_PRIORITY_ENV: asked}), text=True,
+                         capture_output=True, timeout=60, check=True)
+    said, policy = out.stdout.splitlines()
+    if _realtime_permitted(expected):
+        assert said == f'real-time round robin, priority {expected}'
+        assert policy.split() == [str(os.SCHED_RR), str(expected)]
+    else:
+        assert 'real-time' not in said and policy.split()[0] == str(os.SCHED_OTHER)
+    assert ('is not a priority in 1..99' in out.stderr) == (asked == 'high')
