@@ -277,7 +277,10 @@ class ControllerNode(Node):
         self._ref_rejected = None
         self._ref_time = None
         self._conflict = None
-        self._last_step_s = time.monotonic()
+        # Monotonic time of the last step, s; None until the first one (the time from here to
+        # the executor's first callback, gc.freeze and entering real-time scheduling
+        # included, is a start, not a suspension of the process).
+        self._last_step_s = None
         # Until this monotonic time (s) the node is resuming from a suspension of its process
         # (_backlog): set when a step finds it did not run, one period on.
         self._resuming_until_s = -np.inf
@@ -418,13 +421,16 @@ class ControllerNode(Node):
         three periods ago, and for one period after a step found the node suspended (that
         step ran, so the last step is no longer long ago, but the queued states may still be
         arriving), a state older than ``RESUME_MAX_STATE_AGE_STEPS`` steps starts no step; the
-        first fresh one does (or the timer, after that period, with the newest).
+        first fresh one does (or the timer, after that period, with the newest). The same
+        before the first step: the states queued while the node started (said once, at info
+        level: a start is no suspension).
         """
         return self._resuming(time.monotonic()) and self._queued_while_suspended(stamp, now)
 
     def _resuming(self, monotonic_s):
         """Whether the node is resuming from a suspension of its process (see _backlog)."""
-        return (monotonic_s - self._last_step_s > 3.0 * self.period_s
+        return (self._last_step_s is None
+                or monotonic_s - self._last_step_s > 3.0 * self.period_s
                 or monotonic_s < self._resuming_until_s)
 
     def _queued_while_suspended(self, stamp, now):
@@ -576,9 +582,14 @@ class ControllerNode(Node):
             if not self.core.cold:
                 self.core.reset()  # a new playback: forget the last trial's plan and commands
         now = time.monotonic()
-        suspended_s = now - self._last_step_s
+        starting = self._last_step_s is None
+        suspended_s = 0.0 if starting else now - self._last_step_s
         resuming = self._resuming(now)
         self._last_step_s = now
+        if starting:
+            # One period of a resume's rules: the states queued during the start may still
+            # be arriving, whatever this first step did (a timer step without a state too).
+            self._resuming_until_s = now + self.period_s
         stale = leg is None or now - leg_time > self.state_timeout_s or (
             ref is not None and now > ref_deadline)
         backlog = (leg is not None and resuming
@@ -591,8 +602,12 @@ class ControllerNode(Node):
             # next fresh state starts a step; one period later the rules below apply again.
             if suspended_s > 3.0 * self.period_s:
                 self._resuming_until_s = now + self.period_s
-            self._log.log('suspended', f'controller did not run for {suspended_s:.3f} s: '
-                          'waiting one period for the queued inputs')
+            if starting:
+                self.get_logger().info('first step: skipping the leg states queued while the '
+                                       'controller started')
+            else:
+                self._log.log('suspended', f'controller did not run for {suspended_s:.3f} s: '
+                              'waiting one period for the queued inputs')
             return
         if self._use_sim_time and self.get_clock().now().nanoseconds == 0:
             self._hold_zero(leg, STATUS_NO_CLOCK,

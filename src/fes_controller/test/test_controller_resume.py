@@ -134,3 +134,43 @@ def test_a_resumed_node_steps_on_no_state_queued_while_it_was_stopped(resume, or
     assert len(steps) >= 8
     assert steps[0] - last_stamp >= SUSPENSION_S - 0.02
     assert np.all(np.diff(steps[1:]) == pytest.approx(node.settings.step_s, abs=0.005))
+
+
+@pytest.mark.parametrize('order', ['timer_first', 'timer_amid_the_burst', 'states_first'])
+def test_a_starting_node_skips_the_states_queued_during_its_start_and_says_it_starts(
+        resume, order):
+    """The time from the node's creation to its first callback is a start, not a suspension.
+
+    The executor starts spinning only once the node is built, its heap frozen and real-time
+    scheduling entered (fes_common.node_main.run_node_main): the leg states the plant sent
+    meanwhile are queued. The first steps skip them as a resume does, and the log says the
+    node starts (it said 'controller did not run for 0.28 s' at every start).
+    """
+    node = resume.node
+    said = []
+    node._log.log = lambda kind, text, error=False: said.append(text)
+    info = node.get_logger().info
+    node.get_logger().info = lambda text, *a, **k: (said.append(text), info(text, *a, **k))
+    queued = resume.suspend(SUSPENSION_S)     # the start: states queued, no callback
+    resumed_s = resume._now_s()
+    if order == 'timer_first':
+        node._on_tick()   # the first timer tick, no state taken yet, then the queued states
+        _deliver(node, queued)
+    elif order == 'timer_amid_the_burst':
+        _deliver(node, queued[:3])
+        node._on_tick()
+        _deliver(node, queued[3:])
+    else:
+        _deliver(node, queued)
+        node._on_tick()
+    max_age_s = RESUME_MAX_STATE_AGE_STEPS * node.settings.step_s
+    stale = [_seconds(leg.header.stamp) for _, leg in queued
+             if resumed_s - _seconds(leg.header.stamp) > max_age_s]
+    assert len(stale) >= STATE_QUEUE_DEPTH - 2
+    resume.run(0.3)
+    assert not [s for s in resume.steps if s in stale], 'stepped on states queued at the start'
+    assert len(resume.steps) >= 8, 'the node did not step once started'
+    assert not [t for t in said if 'did not run' in t], said
+    # The timer's first step took the third queued state: skipped, and said why.
+    assert bool([t for t in said if 'queued while the controller started' in t]) == (
+        order == 'timer_amid_the_burst'), said

@@ -151,7 +151,24 @@ class BridgeProcess:
             if pulses and all((pw, cur) == SATURATION for _, pw, cur in pulses):
                 break
         self.drive(seconds)
-        assert self.device.stimulating, self.output()
+        assert self.device.stimulating, f'{self.traffic()}\n{self.output()}'
+
+    def traffic(self) -> str:
+        """What the device received, for a failure's message: count, span, the largest gap.
+
+        A host dead-man stop while the test drove the bridge means 200 ms without an
+        acknowledged update: a gap as long in what the device received says the bridge sent
+        nothing (or the emulator read nothing) meanwhile; short gaps, that the acks came late.
+        """
+        times = [t for t, _ in self.device.received]
+        if len(times) < 2:
+            return f'the device received {len(times)} command(s)'
+        gaps = [b - a for a, b in zip(times, times[1:])]
+        k = max(range(len(gaps)), key=gaps.__getitem__)
+        now = time.monotonic()
+        return (f'the device received {self.device.received.count} commands, the kept ones '
+                f'from {times[0] - now:+.3f} s to {times[-1] - now:+.3f} s; largest gap '
+                f'{gaps[k] * 1e3:.0f} ms from {times[k] - now:+.3f} s')
 
     def call(self, srv_type, name: str, request, timeout_s: float = 5.0):
         client = self.peer.node.create_client(srv_type, name)
