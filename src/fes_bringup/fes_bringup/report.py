@@ -165,6 +165,20 @@ def _fault_count(run):
     return faults
 
 
+def solve_percentiles_ms(solve_ms):
+    """Return the median and 99th percentile of the steps that solved, ms (None without any).
+
+    A step that did not solve (a zero held before the trial, after it, on a stale state)
+    reports a solve time of 0; counted in, they made the median 0 whenever they were more
+    than half of the run's steps (two of three paraplegic runs of 2026-12-22).
+    """
+    solved = np.asarray(solve_ms, dtype=float)
+    solved = solved[solved > 0.0]
+    if not solved.size:
+        return None, None
+    return float(np.median(solved)), float(np.percentile(solved, 99))
+
+
 def make_report(bag_path, out_dir, subject, deadline_s=0.02):
     """Compute metrics of one run bag and write its figures and ``report.md``.
 
@@ -183,14 +197,16 @@ def make_report(bag_path, out_dir, subject, deadline_s=0.02):
         hip_max=run.hip_angle_max_rad or None, knee_max=run.knee_angle_max_rad or None)
     verdict = metrics_mod.feasibility_verdict(metrics)
     solve_ms = run.diag['solve_time_s'] * 1e3
+    solve_p50_ms, solve_p99_ms = solve_percentiles_ms(solve_ms)
     summary = dict(metrics)
     summary.update({
         'feasible': bool(verdict['feasible']),
         'tracking_within_bounds': bool(verdict['tracking_within_bounds']),
         'feasibility_rule': verdict['rule'],
         'feasibility_reason': verdict['reason'],
-        'solve_p50_ms': float(np.median(solve_ms)) if len(solve_ms) else None,
-        'solve_p99_ms': float(np.percentile(solve_ms, 99)) if len(solve_ms) else None,
+        'solve_p50_ms': solve_p50_ms,
+        'solve_p99_ms': solve_p99_ms,
+        'controller_solves': int(np.count_nonzero(solve_ms > 0.0)),
         'deadline_misses': int(np.sum(run.diag['deadline_missed'])),
         'controller_steps': int(len(solve_ms)),
         'stimulator_faults': _fault_count(run),

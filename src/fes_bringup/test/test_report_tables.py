@@ -2,7 +2,8 @@
 
 import numpy as np
 import pytest
-from fes_bringup.report import _cycle_pct, gait_cycles, onset_offset_table, summary_table
+from fes_bringup.report import (_cycle_pct, gait_cycles, onset_offset_table,
+                                solve_percentiles_ms, summary_table)
 
 
 def test_gait_cycles_from_event_flags():
@@ -51,3 +52,13 @@ def test_summary_table_lists_every_subject():
     text = summary_table({'able_bodied': entry, 'paraplegic_t10': dict(entry, feasible=False)})
     assert 'able_bodied' in text and 'paraplegic_t10' in text
     assert '1.50' in text and 'False' in text
+
+
+def test_solve_percentiles_are_of_the_steps_that_solved():
+    """Steps holding zero (solve time 0) do not count: 60 of them beside 40 solves of 1-4 ms."""
+    solves = np.linspace(1.0, 4.0, 40)
+    p50, p99 = solve_percentiles_ms(np.concatenate([np.zeros(60), solves]))
+    assert p50 == pytest.approx(2.5)
+    assert p99 == pytest.approx(np.percentile(solves, 99))
+    assert solve_percentiles_ms(np.zeros(5)) == (None, None)
+    assert solve_percentiles_ms([]) == (None, None)

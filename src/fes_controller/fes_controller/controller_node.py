@@ -281,6 +281,7 @@ class ControllerNode(Node):
         # the executor's first callback, gc.freeze and entering real-time scheduling
         # included, is a start, not a suspension of the process).
         self._last_step_s = None
+        self._said_start_skip = False
         # Until this monotonic time (s) the node is resuming from a suspension of its process
         # (_backlog): set when a step finds it did not run, one period on.
         self._resuming_until_s = -np.inf
@@ -602,12 +603,14 @@ class ControllerNode(Node):
             # next fresh state starts a step; one period later the rules below apply again.
             if suspended_s > 3.0 * self.period_s:
                 self._resuming_until_s = now + self.period_s
-            if starting:
-                self.get_logger().info('first step: skipping the leg states queued while the '
-                                       'controller started')
-            else:
                 self._log.log('suspended', f'controller did not run for {suspended_s:.3f} s: '
                               'waiting one period for the queued inputs')
+            elif not self._said_start_skip:
+                # Within the period after the start or a suspension: a queued state, skipped.
+                # Said once (the suspension itself is warned about above, each time).
+                self._said_start_skip = True
+                self.get_logger().info('skipping the leg states queued while the controller '
+                                       'started (or was stopped)')
             return
         if self._use_sim_time and self.get_clock().now().nanoseconds == 0:
             self._hold_zero(leg, STATUS_NO_CLOCK,

@@ -171,6 +171,8 @@ def test_a_starting_node_skips_the_states_queued_during_its_start_and_says_it_st
     assert not [s for s in resume.steps if s in stale], 'stepped on states queued at the start'
     assert len(resume.steps) >= 8, 'the node did not step once started'
     assert not [t for t in said if 'did not run' in t], said
-    # The timer's first step took the third queued state: skipped, and said why.
-    assert bool([t for t in said if 'queued while the controller started' in t]) == (
-        order == 'timer_amid_the_burst'), said
+    # The timer's first step took the third queued state: skipped, and said why (once).
+    skips = [t for t in said if 'queued while the controller started' in t]
+    assert len(skips) <= 1, said
+    if order == 'timer_amid_the_burst':
+        assert skips, said
