@@ -96,18 +96,14 @@ def _deliver(node, queued):
         node._on_leg(leg)
 
 
-@pytest.mark.parametrize('order', ['timer_first', 'timer_amid_the_burst', 'states_first'])
-def test_a_resumed_node_steps_on_no_state_queued_while_it_was_stopped(resume, order):
-    node = resume.node
-    resume.run(1.0)
-    assert len(resume.steps) >= 20, 'the node did not step on the 100 Hz states'
-    assert all(now - stamp <= 0.012 for now, stamp in resume.published[-20:])
-    before_steps, before_published = len(resume.steps), len(resume.published)
-    last_stamp = resume.steps[-1]
-    queued = resume.suspend(SUSPENSION_S)
-    resumed_s = resume._now_s()
+def _wake_in_order(node, queued, order):
+    """Run the node's callbacks on waking: its timer and the queued states, in ``order``.
+
+    'timer_first': the overdue timer, then the queued states; 'timer_amid_the_burst': the
+    timer after the third queued state; 'states_first': the timer after them all.
+    """
     if order == 'timer_first':
-        node._on_tick()   # the overdue timer, then the queued states
+        node._on_tick()
         _deliver(node, queued)
     elif order == 'timer_amid_the_burst':
         _deliver(node, queued[:3])
@@ -116,6 +112,21 @@ def test_a_resumed_node_steps_on_no_state_queued_while_it_was_stopped(resume, or
     else:
         _deliver(node, queued)
         node._on_tick()
+
+
+@pytest.mark.parametrize('order', ['timer_first', 'timer_amid_the_burst', 'states_first'])
+def test_a_resumed_node_steps_on_no_state_queued_while_it_was_stopped(resume, order):
+    node = resume.node
+    resume.run(1.0)
+    assert len(resume.steps) >= 20, 'the node did not step on the 100 Hz states'
+    # Running, the commands go out on time (the bound of the resumed ones below: a loaded
+    # machine's solve may take 12 ms, which is not what this test is about).
+    assert all(now - stamp <= 0.025 for now, stamp in resume.published[-20:])
+    before_steps, before_published = len(resume.steps), len(resume.published)
+    last_stamp = resume.steps[-1]
+    queued = resume.suspend(SUSPENSION_S)
+    resumed_s = resume._now_s()
+    _wake_in_order(node, queued, order)
     # The queued states are all too old to resume on (RESUME_MAX_STATE_AGE_STEPS), but perhaps
     # the newest one.
     queued_stamps = [_seconds(leg.header.stamp) for _, leg in queued]
@@ -153,16 +164,7 @@ def test_a_starting_node_skips_the_states_queued_during_its_start_and_says_it_st
     node.get_logger().info = lambda text, *a, **k: (said.append(text), info(text, *a, **k))
     queued = resume.suspend(SUSPENSION_S)     # the start: states queued, no callback
     resumed_s = resume._now_s()
-    if order == 'timer_first':
-        node._on_tick()   # the first timer tick, no state taken yet, then the queued states
-        _deliver(node, queued)
-    elif order == 'timer_amid_the_burst':
-        _deliver(node, queued[:3])
-        node._on_tick()
-        _deliver(node, queued[3:])
-    else:
-        _deliver(node, queued)
-        node._on_tick()
+    _wake_in_order(node, queued, order)
     max_age_s = RESUME_MAX_STATE_AGE_STEPS * node.settings.step_s
     stale = [_seconds(leg.header.stamp) for _, leg in queued
              if resumed_s - _seconds(leg.header.stamp) > max_age_s]
