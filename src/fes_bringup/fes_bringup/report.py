@@ -166,17 +166,22 @@ def _fault_count(run):
 
 
 def solve_percentiles_ms(solve_ms):
-    """Return the median and 99th percentile of the steps that solved, ms (None without any).
+    """Return the steps that solved, their median and 99th percentile solve time, ms.
 
     A step that did not solve (a zero held before the trial, after it, on a stale state)
     reports a solve time of 0; counted in, they made the median 0 whenever they were more
     than half of the run's steps (two of three paraplegic runs of 2026-12-22).
+
+    Returns
+    -------
+    tuple
+        (number of steps that solved, p50 or None, p99 or None): None without any.
     """
     solved = np.asarray(solve_ms, dtype=float)
     solved = solved[solved > 0.0]
     if not solved.size:
-        return None, None
-    return float(np.median(solved)), float(np.percentile(solved, 99))
+        return 0, None, None
+    return int(solved.size), float(np.median(solved)), float(np.percentile(solved, 99))
 
 
 def make_report(bag_path, out_dir, subject, deadline_s=0.02):
@@ -197,7 +202,7 @@ def make_report(bag_path, out_dir, subject, deadline_s=0.02):
         hip_max=run.hip_angle_max_rad or None, knee_max=run.knee_angle_max_rad or None)
     verdict = metrics_mod.feasibility_verdict(metrics)
     solve_ms = run.diag['solve_time_s'] * 1e3
-    solve_p50_ms, solve_p99_ms = solve_percentiles_ms(solve_ms)
+    solves, solve_p50_ms, solve_p99_ms = solve_percentiles_ms(solve_ms)
     summary = dict(metrics)
     summary.update({
         'feasible': bool(verdict['feasible']),
@@ -206,7 +211,7 @@ def make_report(bag_path, out_dir, subject, deadline_s=0.02):
         'feasibility_reason': verdict['reason'],
         'solve_p50_ms': solve_p50_ms,
         'solve_p99_ms': solve_p99_ms,
-        'controller_solves': int(np.count_nonzero(solve_ms > 0.0)),
+        'controller_solves': solves,
         'deadline_misses': int(np.sum(run.diag['deadline_missed'])),
         'controller_steps': int(len(solve_ms)),
         'stimulator_faults': _fault_count(run),

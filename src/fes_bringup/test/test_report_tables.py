@@ -57,8 +57,9 @@ def test_summary_table_lists_every_subject():
 def test_solve_percentiles_are_of_the_steps_that_solved():
     """Steps holding zero (solve time 0) do not count: 60 of them beside 40 solves of 1-4 ms."""
     solves = np.linspace(1.0, 4.0, 40)
-    p50, p99 = solve_percentiles_ms(np.concatenate([np.zeros(60), solves]))
+    count, p50, p99 = solve_percentiles_ms(np.concatenate([np.zeros(60), solves]))
+    assert count == 40
     assert p50 == pytest.approx(2.5)
     assert p99 == pytest.approx(np.percentile(solves, 99))
-    assert solve_percentiles_ms(np.zeros(5)) == (None, None)
-    assert solve_percentiles_ms([]) == (None, None)
+    assert solve_percentiles_ms(np.zeros(5)) == (0, None, None)
+    assert solve_percentiles_ms([]) == (0, None, None)

@@ -281,7 +281,9 @@ class ControllerNode(Node):
         # the executor's first callback, gc.freeze and entering real-time scheduling
         # included, is a start, not a suspension of the process).
         self._last_step_s = None
-        self._said_start_skip = False
+        # Whether a queued leg state skipped (after the start or a suspension) was said: once
+        # for the node's life, at info; each suspension itself is warned about (throttled).
+        self._said_queued_skip = False
         # Until this monotonic time (s) the node is resuming from a suspension of its process
         # (_backlog): set when a step finds it did not run, one period on.
         self._resuming_until_s = -np.inf
@@ -605,10 +607,10 @@ class ControllerNode(Node):
                 self._resuming_until_s = now + self.period_s
                 self._log.log('suspended', f'controller did not run for {suspended_s:.3f} s: '
                               'waiting one period for the queued inputs')
-            elif not self._said_start_skip:
+            elif not self._said_queued_skip:
                 # Within the period after the start or a suspension: a queued state, skipped.
                 # Said once (the suspension itself is warned about above, each time).
-                self._said_start_skip = True
+                self._said_queued_skip = True
                 self.get_logger().info('skipping the leg states queued while the controller '
                                        'started (or was stopped)')
             return
