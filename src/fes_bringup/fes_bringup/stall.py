@@ -55,8 +55,8 @@ class Stall:
         self.trial_start = None
         self.stopped_wall = self.continued_wall = None
         self._thread = None
-        probe.create_subscription(GaitReference, topics.GAIT_REFERENCE, self._on_ref,
-                                  qos.REFERENCE_QOS)
+        self._sub = probe.create_subscription(GaitReference, topics.GAIT_REFERENCE,
+                                              self._on_ref, qos.REFERENCE_QOS)
 
     def _on_ref(self, msg):
         if self.trial_start is None:
@@ -81,9 +81,16 @@ class Stall:
             os.kill(pid, signal.SIGCONT)
 
     def join(self):
-        """Wait for the stall thread (the controller is continued in any case)."""
+        """Wait for the stall thread (the controller is continued in any case).
+
+        The probe's subscription goes too: a probe reused for the next stall would otherwise
+        hand that run's first window to this one's first (one callback per ``spin_once``),
+        and the next stall learned its trial's start ever later (0.44-1.27 s instead of
+        0.22 s by the fifth run of one probe).
+        """
         if self._thread is not None:
             self._thread.join(timeout=10.0)
+        self.probe.destroy_subscription(self._sub)
 
 
 def run_with_stall(run_dir, gait_bag, probe, stall_s=None, at_s=0.0):
