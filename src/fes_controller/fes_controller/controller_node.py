@@ -281,6 +281,9 @@ class ControllerNode(Node):
         # the executor's first callback, gc.freeze and entering real-time scheduling
         # included, is a start, not a suspension of the process).
         self._last_step_s = None
+        # How long the last step took, s: a step that took long (the first problem's cold
+        # solve before the trial, on a loaded machine) is no time the process did not run.
+        self._last_step_took_s = 0.0
         # Whether a queued leg state skipped (after the start or a suspension) was said: once
         # for the node's life, at info; each suspension itself is warned about (throttled).
         self._said_queued_skip = False
@@ -550,6 +553,7 @@ class ControllerNode(Node):
 
     def _step(self):
         """One control step; a failure commands zero and is logged, never ends the node."""
+        start = time.monotonic()
         try:
             self._control_step()
         except RCLError:
@@ -558,6 +562,8 @@ class ControllerNode(Node):
         except Exception as exc:  # noqa: B902 - keep commanding zero, never die silently
             self.get_logger().error(f'control step failed: {exc}')
             self._publish(np.zeros(4), None, STATUS_STALE_STATE, f'internal error: {exc}')
+        finally:
+            self._last_step_took_s = time.monotonic() - start
 
     def _hold_zero(self, leg, status, text):
         """Command zero without solving (stale state, no reference, no clock)."""
@@ -605,8 +611,14 @@ class ControllerNode(Node):
             # next fresh state starts a step; one period later the rules below apply again.
             if suspended_s > 3.0 * self.period_s:
                 self._resuming_until_s = now + self.period_s
-                self._log.log('suspended', f'controller did not run for {suspended_s:.3f} s: '
-                              'waiting one period for the queued inputs')
+                idle_s = suspended_s - self._last_step_took_s
+                if idle_s > 3.0 * self.period_s:
+                    self._log.log('suspended', f'controller did not run for {idle_s:.3f} s: '
+                                  'waiting one period for the queued inputs')
+                else:  # its own last step held the executor (a long solve), not a stop
+                    self._log.log('long_step', "controller's last step took "
+                                  f'{self._last_step_took_s:.3f} s: waiting one period for '
+                                  'the inputs queued meanwhile')
             elif not self._said_queued_skip:
                 # Within the period after the start or a suspension: a queued state, skipped.
                 # Said once (the suspension itself is warned about above, each time).

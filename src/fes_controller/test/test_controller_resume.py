@@ -178,3 +178,48 @@ def test_a_starting_node_skips_the_states_queued_during_its_start_and_says_it_st
     assert len(skips) <= 1, said
     if order == 'timer_amid_the_burst':
         assert skips, said
+
+
+def test_a_long_step_is_said_as_such_and_a_suspension_as_one(resume):
+    """The time a step itself took (a long solve) is no time the process did not run.
+
+    A step that holds the executor for 0.15 s (a long solve: the first problem's cold solve
+    before the trial on a loaded machine, say) leaves the states of that time queued: they are
+    skipped as after a suspension, and the log names the long step; it said "did not run"
+    before. A real suspension after it is said as one, with the time the node did not run.
+    """
+    node = resume.node
+    said = []
+    log = node._log.log
+    node._log.log = lambda kind, text, error=False: (said.append(text), log(kind, text, error))
+    resume.run(0.5)
+    step = node.core.step
+    queued = []
+
+    def long_step(*args, **kwargs):
+        node.core.step = step
+        queued.extend(resume.suspend(0.15))   # the states sent while the step ran
+        return step(*args, **kwargs)
+
+    node.core.step = long_step
+    for _ in _ticks(0.1):          # the next states, until one starts the long step
+        ref, leg = resume._state()
+        node._on_ref(ref)
+        node._on_leg(leg)
+        if queued:
+            break
+    assert queued, 'no step ran long'
+    steps_before = len(resume.steps)
+    # Once the step returned, the executor runs the overdue timer and the queued states.
+    _wake_in_order(node, queued, 'timer_first')
+    resume.run(0.2)
+    long_said = [t for t in said if 'last step took' in t]
+    assert long_said and not [t for t in said if 'did not run' in t], said
+    assert float(long_said[0].split('took ')[1].split(' s')[0]) >= 0.13  # 15 ticks: 0.14 s
+    assert len(resume.steps) > steps_before, 'the loop did not go on after the long step'
+    queued = resume.suspend(SUSPENSION_S)
+    _wake_in_order(node, queued, 'timer_first')
+    resume.run(0.1)
+    suspended = [t for t in said if 'did not run for' in t]
+    assert suspended, said
+    assert float(suspended[0].split('for ')[1].split(' s')[0]) >= SUSPENSION_S - 0.01
