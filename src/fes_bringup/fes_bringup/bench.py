@@ -107,7 +107,8 @@ def main(argv=None) -> int:
         fig = figures[name]
         print(f'{name:<{width}}  {fig["value"]:>12.4g}  {fig["unit"]}')
     m = results['machine']
-    print(f'\nmachine: {m["cpu"]} x{m["cpu_count"]}, python {m["versions"]["python"]}, '
+    print(f'\nmachine: {m["cpu"]} x{m["cpu_count"]}, cpuidle driver '
+          f'{m.get("cpuidle_driver") or "none"}, python {m["versions"]["python"]}, '
           f'casadi {m["versions"]["casadi"]}, rclpy {m["versions"]["rclpy"]}')
     for name, err in errors.items():
         print(f'[bench] FAILED {name}: {err}', file=sys.stderr)

@@ -5,6 +5,8 @@ import os
 from pathlib import Path
 import platform
 
+from fes_common.realtime import cpuidle_driver
+
 VERSIONED = ('casadi', 'numpy', 'scipy', 'rclpy', 'mcap', 'rosbags', 'pyserial', 'dask',
              'distributed')
 
@@ -29,6 +31,9 @@ def machine_info() -> dict:
         'hostname': platform.node(),
         'cpu': cpu,
         'cpu_count': os.cpu_count(),
+        # Whether idle CPUs can be kept polling while the loop runs (None: they halt, the
+        # loop's wake-ups are slower; fes_common.realtime.low_latency_idle).
+        'cpuidle_driver': cpuidle_driver(),
         'platform': platform.platform(),
         'versions': versions,
     }

@@ -169,32 +169,56 @@ def enter_loop_priority(environ=None, task_dir='/proc/self/task'):
     return priority
 
 
-#: Linux's PM QoS device: while a process holds it open with a latency of 0 written, idle CPUs
-#: poll instead of halting, so a wake-up (the next leg state, the next command) finds its CPU
-#: running (on this 2-core VM the same MPC solves paced at 20 ms took 0.63 ms p50 with idle
-#: CPUs halting, 0.29 ms with this request held, as back to back).
+#: Linux's PM QoS device: while a process holds it open with a latency of 0 written, the
+#: cpuidle governor keeps idle CPUs polling instead of halting, so a wake-up (the next leg
+#: state, the next command) finds its CPU running (on the Intel Xeon VM of 2026-12-15 the same
+#: MPC solves paced at 20 ms took 0.63 ms p50 with idle CPUs halting, 0.29 ms with this request
+#: held, as back to back).
 CPU_DMA_LATENCY_PATH = '/dev/cpu_dma_latency'
+#: The cpuidle driver the request acts through. Without one ("none", or no cpuidle in the
+#: kernel) the kernel's default idle halts an idle CPU whatever the request says: on the AMD
+#: EPYC VM of 2026-12-25 (a Firecracker guest, driver "none") a thread ping-pong took 0.09 ms
+#: and paced solves 1.19 ms p50 with the request held or not, against 0.02 ms with both vCPUs
+#: kept busy.
+CPUIDLE_DRIVER_PATH = '/sys/devices/system/cpu/cpuidle/current_driver'
+
+
+def cpuidle_driver(path=CPUIDLE_DRIVER_PATH):
+    """Return the name of the cpuidle driver, or None when there is none (or no cpuidle)."""
+    try:
+        with open(path) as f:
+            name = f.read().strip()
+    except OSError:
+        return None
+    return None if name in ('', 'none') else name
 
 
 @contextlib.contextmanager
-def low_latency_idle(path=CPU_DMA_LATENCY_PATH):
-    """Hold a PM QoS request of zero wake-up latency for the block, where permitted.
+def low_latency_idle(path=CPU_DMA_LATENCY_PATH, driver_path=CPUIDLE_DRIVER_PATH):
+    """Hold a PM QoS request of zero wake-up latency for the block, where it takes effect.
 
     The request is the system's for as long as the block runs (the idle CPUs poll: more power,
     and on a VM host CPU time, for a loop that wakes every few milliseconds). Yields True when
-    it is held, False with a note on stdout when the device is missing or not writable (it is
-    root's only).
+    it is held; False with a note on stdout when the device is missing or not writable (it is
+    root's only), or when the kernel has no cpuidle driver for the request to act through (the
+    idle CPUs halt anyway; the request is then not taken).
     """
     fd = None
-    try:
-        fd = os.open(path, os.O_WRONLY)
-        os.write(fd, struct.pack('i', 0))
-    except OSError as err:
-        if fd is not None:
-            os.close(fd)
-            fd = None
-        print(f'note: cannot hold {path} at 0 ({err}); idle CPUs may sleep between the '
-              'control steps (slower wake-ups of the loop)', flush=True)
+    driver = cpuidle_driver(driver_path)
+    if driver is None:
+        print(f'note: no cpuidle driver ({driver_path}: none or missing): idle CPUs halt '
+              f'whatever {path} asks, so it is not held; the wake-ups of the loop are slower '
+              '(a lab PC: docs/lab_setup.md, "Idle CPUs that do not sleep")', flush=True)
+    else:
+        try:
+            fd = os.open(path, os.O_WRONLY)
+            os.write(fd, struct.pack('i', 0))
+        except OSError as err:
+            if fd is not None:
+                os.close(fd)
+                fd = None
+            print(f'note: cannot hold {path} at 0 ({err}); idle CPUs may sleep between the '
+                  'control steps (slower wake-ups of the loop)', flush=True)
     try:
         yield fd is not None
     finally:

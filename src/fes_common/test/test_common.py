@@ -225,6 +225,8 @@ def test_low_latency_idle_holds_a_zero_request_for_the_block_only(tmp_path, caps
     """The PM QoS request is a 32-bit 0 written to the device, held open until the block ends."""
     device = tmp_path / 'cpu_dma_latency'
     device.write_bytes(b'')
+    driver = tmp_path / 'current_driver'
+    driver.write_text('intel_idle\n')
     opened = []
     real_close = os.close
 
@@ -240,13 +242,36 @@ def test_low_latency_idle_holds_a_zero_request_for_the_block_only(tmp_path, caps
     with pytest.MonkeyPatch.context() as mp:
         mp.setattr(realtime.os, 'open', open_)
         mp.setattr(realtime.os, 'close', close)
-        with realtime.low_latency_idle(str(device)) as held:
+        with realtime.low_latency_idle(str(device), str(driver)) as held:
             assert held and len(opened) == 1
             assert device.read_bytes() == struct.pack('i', 0)
         assert opened == []                     # released with the block
-        with realtime.low_latency_idle(str(tmp_path / 'missing' / 'device')) as held:
+        with realtime.low_latency_idle(str(tmp_path / 'missing' / 'device'),
+                                       str(driver)) as held:
             assert not held and opened == []
     assert 'cannot hold' in capsys.readouterr().out
+
+
+@pytest.mark.parametrize('content', ['none\n', '', None])
+def test_low_latency_idle_without_a_cpuidle_driver_says_the_cpus_halt(
+        tmp_path, capsys, content):
+    """Without a cpuidle driver the request acts on nothing: not held, not said to be, a note.
+
+    (The AMD EPYC VM of 2026-12-25: driver "none", the same wake-ups with the request held.)
+    """
+    device = tmp_path / 'cpu_dma_latency'
+    device.write_bytes(b'')
+    driver = tmp_path / 'current_driver'
+    if content is not None:
+        driver.write_text(content)
+    assert realtime.cpuidle_driver(str(driver)) is None
+    with realtime.low_latency_idle(str(device), str(driver)) as held:
+        assert not held
+        assert device.read_bytes() == b''       # nothing requested
+    note = capsys.readouterr().out
+    assert 'no cpuidle driver' in note and 'idle CPUs halt' in note
+    driver.write_text('haltpoll\n')
+    assert realtime.cpuidle_driver(str(driver)) == 'haltpoll'
 
 
 # A child reporting its scheduling at its start, then entering the loop's priority with two
