@@ -286,6 +286,29 @@ class MpcController:
         self._advance(x_mech, w0, w1, delivered)
         return True
 
+    def checkpoint(self):
+        """Return what the next steps change, for :meth:`restore`.
+
+        The delay buffer and the activation estimate are copied (a push changes them in
+        place); the plans are kept by reference (a step replaces them, never changes them).
+        """
+        return (self.past.copy(), self.activation_state.copy(), self.plan, self.sent_plan,
+                self.x_plan, self.consecutive_failures, self.cold, self.previous_cost,
+                self._last_push)
+
+    def restore(self, checkpoint):
+        """Return to ``checkpoint``: the steps since it did not happen.
+
+        For a step whose command is not sent (it came too late to be, see
+        ``fes_controller.controller_node``): the receivers go on playing the plan sent before
+        it, and the delay buffer, the activation estimate and the warm start must say that,
+        not that its command acted.
+        """
+        (past, activation, self.plan, self.sent_plan, self.x_plan, self.consecutive_failures,
+         self.cold, self.previous_cost, self._last_push) = checkpoint
+        self.past = past.copy()
+        self.activation_state = activation.copy()
+
     def elapse(self, n_steps, x_mech, w0, w1, hold_steps=0):
         """Account for ``n_steps`` control steps that passed without a new command.
 

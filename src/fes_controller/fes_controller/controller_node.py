@@ -82,8 +82,9 @@ from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescr
                                 SetParametersResult)
 
 from .controller import (MpcController, STATUS_BAD_REFERENCE, STATUS_BAD_STATE,
-                         STATUS_NO_CLOCK, STATUS_NO_REFERENCE, STATUS_OK,
-                         STATUS_REFERENCE_CONFLICT, STATUS_STALE_STATE, STATUS_TIME_JUMP)
+                         STATUS_DEADLINE_MISSED, STATUS_NO_CLOCK, STATUS_NO_REFERENCE,
+                         STATUS_OK, STATUS_REFERENCE_CONFLICT, STATUS_STALE_STATE,
+                         STATUS_TIME_JUMP)
 from .instants import ControlInstants
 from .ocp import ControllerConfigError, MpcSettings
 
@@ -153,6 +154,18 @@ def reference_window(msg, horizon_steps, step_s):
 #: was 6.7 deg at 0.5 step, 7.2 at one step and 8.1 at 0.3 step (waiting for the next live
 #: state costs more than taking a queued one 5-10 ms old).
 RESUME_MAX_STATE_AGE_STEPS = 0.5
+#: A warm control step that took longer than this many periods from its start to its command
+#: (the process was stopped or starved during it: a SIGSTOP that lands inside a step) does not
+#: send that command, periods. It answers a leg state that old; sent, the bridge delivered it
+#: as new and began its plan hold again from that old plan's first row. The 300 ms stall
+#: benchmark stops the controller at 0.22 s, next to the step of that instant, and a traced
+#: run (2026-12-25) had the stop land between the step's preview and its solve: the command
+#: for a leg state 300 ms old went out 1.4 ms after SIGCONT. The same three periods as a
+#: suspension (``_control_step``); a solve that long on a loaded machine is that late too.
+#: It did not move the stall figure: in 10 interleaved pairs each (2026-12-25) the stalled knee
+#: RMS was +3.16 deg over the unstalled run with it and +2.19 without by the median, both
+#: spread over 1.5-4 deg; it is kept because such a command must not reach the muscles.
+STALE_STEP_PERIODS = 3.0
 
 
 class ControllerNode(Node):
@@ -673,6 +686,9 @@ class ControllerNode(Node):
                           f'waiting for the trial start ({trial_start - leg_stamp:.3f} s)')
             return
         self._last_w = w[:2]
+        # What this step changes, to undo if its command comes too late to be sent.
+        checkpoint = self.core.checkpoint()
+        served_s = self._instants.served_s
         # Control instants one step apart by the leg states' stamps (fes_controller.instants):
         # the delay buffer and the warm start advance by the steps that really passed.
         gap = self._instants.steps_since_served(leg_stamp)
@@ -703,7 +719,21 @@ class ControllerNode(Node):
                 if not self.core.cold:
                     self.core.reset()
         self._instants.serve(leg_stamp)
+        warm = not self.core.cold
         step = self.core.step(x, w, r[1:], norms, r[0])
+        took_s = time.monotonic() - now
+        if warm and took_s > STALE_STEP_PERIODS * self.period_s:
+            # Stopped or starved during the step: not sent, as if the step had not run (the
+            # receivers go on with the plan sent before it; the next fresh state steps).
+            self.core.restore(checkpoint)
+            self._instants.served_s = served_s
+            text = (f'control step took {took_s:.3f} s (the process was stopped or starved '
+                    'during it): its command, that late, is not sent; the receivers play the '
+                    'plan sent before it')
+            self._log.log('stale_step', text)
+            self._publish(self._last_command, leg, STATUS_DEADLINE_MISSED, text, step,
+                          send=False)
+            return
         self._pushed_stamp = self._stamp_of(leg)
         self._last_command = np.asarray(step.excitation, dtype=float).copy()
         status, text = self._with_problems(step.status, step.status_text, jump, state_problem,
@@ -739,22 +769,24 @@ class ControllerNode(Node):
         return np.array([leg.thigh_angle_rad, leg.hip_velocity_rad_s - trunk_velocity,
                          leg.knee_angle_rad, leg.knee_velocity_rad_s])
 
-    def _publish(self, excitation, leg, status, text, step=None):
+    def _publish(self, excitation, leg, status, text, step=None, send=True):
+        """Publish the command and its plan (unless not ``send``), then the diagnostics."""
         if not self.context.ok():
             return  # shutting down: the publishers are gone
-        msg = self._exc_msg
-        if leg is not None:
-            msg.header.stamp = leg.header.stamp
-        else:
-            msg.header.stamp = self.get_clock().now().to_msg()
-        msg.excitation = [min(max(float(v), 0.0), 1.0) for v in excitation]
-        self.pub_exc.publish(msg)
-        if step is not None and step.plan is not None:
-            plan = self._plan_msg
-            plan.header.stamp = msg.header.stamp
-            plan.num_steps = int(step.plan.shape[0])
-            plan.excitation = step.plan.ravel().tolist()
-            self.pub_plan.publish(plan)
+        if send:
+            msg = self._exc_msg
+            if leg is not None:
+                msg.header.stamp = leg.header.stamp
+            else:
+                msg.header.stamp = self.get_clock().now().to_msg()
+            msg.excitation = [min(max(float(v), 0.0), 1.0) for v in excitation]
+            self.pub_exc.publish(msg)
+            if step is not None and step.plan is not None:
+                plan = self._plan_msg
+                plan.header.stamp = msg.header.stamp
+                plan.num_steps = int(step.plan.shape[0])
+                plan.excitation = step.plan.ravel().tolist()
+                self.pub_plan.publish(plan)
         diag = ControllerDiagnostics()
         diag.header.stamp = self.get_clock().now().to_msg()
         diag.status = int(status)

@@ -223,3 +223,65 @@ def test_a_long_step_is_said_as_such_and_a_suspension_as_one(resume):
     suspended = [t for t in said if 'did not run for' in t]
     assert suspended, said
     assert float(suspended[0].split('for ')[1].split(' s')[0]) >= SUSPENSION_S - 0.01
+
+
+def test_a_step_stopped_midway_sends_nothing_and_is_undone(resume):
+    """A stop that lands inside a step: its command, computed on a state that old, is not sent.
+
+    Sent, the bridge took it as new (it plays a plan from the arrival of its command) and began
+    its plan hold again from that old plan's first row, and the controller's delay buffer held
+    a command for an instant long gone. The step is undone instead (delay buffer, activation
+    estimate, warm start and the served instant as before it), the diagnostics say why, and
+    the next fresh state resumes the loop as after a suspension between two steps.
+    """
+    node = resume.node
+    diagnostics = []
+    publish_diag = node.pub_diag.publish
+    node.pub_diag.publish = lambda msg: (diagnostics.append(msg), publish_diag(msg))
+    resume.run(0.5)
+    assert len(resume.steps) >= 10
+    step = node.core.step
+    seen = {}
+
+    def stopped_step(*args, **kwargs):
+        node.core.step = step
+        seen['stamp'] = node._leg_stamp_s
+        seen['served'] = node._instants.served_s    # already this step's (served first)
+        seen['before'] = (node.core.past.copy(), node.core.activation_state.copy(),
+                          node.core.plan.copy(), node.core.sent_plan.copy())
+        result = step(*args, **kwargs)
+        seen['queued'] = resume.suspend(SUSPENSION_S)  # SIGSTOP after the solve, SIGCONT
+        return result
+
+    node.core.step = stopped_step
+    served_before = node._instants.served_s
+    published_before = len(resume.published)
+    for _ in _ticks(0.1):
+        ref, leg = resume._state()
+        node._on_ref(ref)
+        node._on_leg(leg)
+        if 'queued' in seen:
+            break
+        served_before = node._instants.served_s
+    assert 'queued' in seen, 'the stopped step did not run'
+    # Nothing sent for it, and undone.
+    assert not [s for _, s in resume.published[published_before:]
+                if s == pytest.approx(seen['stamp'], abs=1e-6)], 'the stale command was sent'
+    past, activation, plan, sent_plan = seen['before']
+    assert np.array_equal(node.core.past, past)
+    assert np.array_equal(node.core.activation_state, activation)
+    assert np.array_equal(node.core.plan, plan) and np.array_equal(node.core.sent_plan,
+                                                                   sent_plan)
+    assert node._instants.served_s == served_before != seen['stamp']
+    said = diagnostics[-1]
+    assert said.status == 5 and 'is not sent' in said.status_text, said.status_text
+    # The loop resumes on the next fresh state, on time, accounting for the whole gap.
+    steps_before = len(resume.steps)
+    _wake_in_order(node, seen['queued'], 'timer_first')
+    resume.run(0.2)
+    steps = resume.steps[steps_before:]
+    assert len(steps) >= 8, 'the loop did not resume'
+    assert steps[0] - served_before >= SUSPENSION_S
+    late = [round(now - s, 3) for now, s in resume.published[published_before:]
+            if now - s > 0.025]
+    assert not late, f'commands published this long (s) after their stamps: {late}'

@@ -116,6 +116,36 @@ def test_the_plan_sent_starts_with_the_command_and_elapse_replays_what_was_held(
     assert ctrl.hold_zero(x, np.zeros(8), np.zeros(8)).plan is None
 
 
+def test_restore_undoes_the_steps_since_a_checkpoint(standin_model):
+    # A step whose command is not sent (it came too late, controller_node) is undone: the
+    # delay buffer, the activation estimate, the warm start and the failure count are those
+    # of the checkpoint, and the same step taken again gives the same command.
+    settings = MpcSettings(model='full', horizon_steps=8, compile_c=False)
+    ctrl = MpcController(standin_model, settings)
+    x = np.array([0.1, 0.0, 0.5, 0.0])
+    for k in range(3):
+        w, ref = _inputs(8, k)
+        ctrl.step(x, w, ref[1:], (0.4, 0.9))
+    before = (ctrl.past.copy(), ctrl.activation_state.copy(), ctrl.plan.copy(),
+              ctrl.sent_plan.copy(), ctrl.previous_cost, ctrl.cold)
+    checkpoint = ctrl.checkpoint()
+    w, ref = _inputs(8, 3)
+    undone = ctrl.step(x, w, ref[1:], (0.4, 0.9))
+    ctrl.elapse(2, x, w[0], w[1], hold_steps=4)     # a later gap accounted for, undone too
+    assert not np.array_equal(ctrl.past, before[0])
+    ctrl.restore(checkpoint)
+    np.testing.assert_array_equal(ctrl.past, before[0])
+    np.testing.assert_array_equal(ctrl.activation_state, before[1])
+    np.testing.assert_array_equal(ctrl.plan, before[2])
+    np.testing.assert_array_equal(ctrl.sent_plan, before[3])
+    assert (ctrl.previous_cost, ctrl.cold) == before[4:]
+    again = ctrl.step(x, w, ref[1:], (0.4, 0.9))
+    np.testing.assert_allclose(again.excitation, undone.excitation, atol=1e-12)
+    # The checkpoint's copies are its own: restoring twice gives the same state.
+    ctrl.restore(checkpoint)
+    np.testing.assert_array_equal(ctrl.past, before[0])
+
+
 def test_what_was_delivered_replaces_the_last_command_in_the_past(standin_model):
     # The bridge cut the last command to zero (a rate limit at an onset): after
     # account_delivered the delay buffer, and from it the activation estimate, are those of a
