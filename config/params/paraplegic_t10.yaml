@@ -34,11 +34,14 @@ controller:
     horizon_steps: 25            # 25 x 20 ms = 0.5 s
     step_s: 0.02                 # s, the stimulation update period
     substeps: 4                  # RK4 substeps per step (5 ms: the model is stiff at 20 ms)
-    # s, command path latency added to the muscle delays in the prediction: set when leg state ->
-    # stimulation took ~7 ms p50 across processes on a 2-core PC; it takes ~2 ms since issue 16
-    # (loop_latency benchmark), and 0, 2 or 5 ms here gave the same prediction errors in the
-    # loop (README, "The real-time loop"); measure it on your set-up.
-    command_latency_s: 0.005
+    # s, command path latency added to the muscle delays in the prediction (a 5 ms substep
+    # grid): set at least the path's upper percentiles, not its median. Leg state -> delivered
+    # stimulation takes 2-4 ms p50 on a quiet Intel 2-core VM, 4-7 ms p50 and 10-15 ms p99 on
+    # the AMD one (loop_latency benchmark). Modelled shorter than it is, the controller trusts
+    # a brake that comes later than it plans: after a 300 ms stall in stance the knee
+    # hyperextended (to -15 deg) in 7 of 8 runs with 5 ms, in none with 10 ms (README, "The
+    # real-time loop"); unstalled, 10 ms costs about 0.4 deg knee RMS. Measure it on your set-up.
+    command_latency_s: 0.010
     lambda1: 0.5                 # eq. 8 weights as in the paper
     lambda2: 0.5
     control_rate_hz: 50.0        # Hz

@@ -60,7 +60,7 @@ def initial_state(trajectory):
 
 def run_closed_loop(plant_profile, controller_profile, trajectory, duration_s=None,
                     physics_rate_hz=1000.0, settings=None, controller=None, plant=None,
-                    stall=None, **options):
+                    stall=None, command_delay_s=0.0, seed=0, **options):
     """Run the MPC against the numeric plant over ``trajectory``.
 
     Parameters
@@ -86,6 +86,14 @@ def run_closed_loop(plant_profile, controller_profile, trajectory, duration_s=No
         sent with the last command for up to ``plan_hold_max_s``, then the stale policy,
         ``input_timeout_s`` 0.1 s and decay 0.05 s as shipped); the next step accounts for the
         missed ones (:meth:`MpcController.elapse`).
+    command_delay_s : float or (float, float)
+        How late each control step's input reaches the plant, s: the plant keeps the input of
+        the step before for that long (the command path across processes: the controller's
+        solve, two DDS hops and the bridge, 2-15 ms on the development machines). A pair
+        draws it uniformly per step from ``[lo, hi]`` (the path's jitter), with ``seed``.
+        The model's own assumption is ``command_latency_s`` (an MpcSettings field).
+    seed : int
+        Seed of those draws.
     **options
         MpcSettings fields.
 
@@ -133,6 +141,16 @@ def run_closed_loop(plant_profile, controller_profile, trajectory, duration_s=No
         first = int(round(stall['start_s'] / h))
         stalled[first + 1:first + 1 + int(round(stall['duration_s'] / h))] = True
         received = PlannedInput(StaleInputPolicy(0.1, 0.05), stall['plan_hold_max_s'])
+    delay = _command_delays(command_delay_s, n_steps, plant.dt_s, per, seed)
+    held = np.zeros(NU)        # the input in force at the end of the last step
+
+    def advance(u):
+        nonlocal held
+        u = np.array(u, dtype=float)
+        u[:, :delay[k]] = held[:, None]
+        held = u[:, -1].copy()
+        plant.advance(u, w_phys[k])
+
     missed = 0
     for k in range(n_steps):
         w_h = w_all[k]
@@ -140,7 +158,7 @@ def run_closed_loop(plant_profile, controller_profile, trajectory, duration_s=No
         x_mech = plant.x_mech
         if stalled[k]:
             missed += 1
-            plant.advance(_received(received, t_k[k], h, per), w_phys[k])
+            advance(_received(received, t_k[k], h, per))
             continue
         if missed:
             controller.elapse(missed, x_mech, w_h[0], w_h[1],
@@ -161,7 +179,7 @@ def run_closed_loop(plant_profile, controller_profile, trajectory, duration_s=No
             received.command(step.excitation, k, t_k[k])
             if step.plan is not None:
                 received.offer_plan(k, h, len(step.plan), step.plan.ravel())
-        plant.advance(np.repeat(step.excitation[:, None], per, axis=1), w_phys[k])
+        advance(np.repeat(step.excitation[:, None], per, axis=1))
     wall = time.perf_counter() - wall
     series = {key: np.asarray(value) for key, value in out.items()}
     metrics = compute_metrics(series['time_s'], series['hip_des'], series['hip'],
@@ -175,6 +193,18 @@ def run_closed_loop(plant_profile, controller_profile, trajectory, duration_s=No
         'failures': int(np.sum(series['status'] != STATUS_OK)),
     })
     return series
+
+
+def _command_delays(command_delay_s, n_steps, dt_s, n_physics, seed):
+    """Physics steps each control step's input comes late by (see run_closed_loop), (n,)."""
+    lo, hi = ((command_delay_s, command_delay_s) if np.isscalar(command_delay_s)
+              else (float(command_delay_s[0]), float(command_delay_s[1])))
+    if not (0.0 <= lo <= hi <= n_physics * dt_s):
+        raise ValueError(f'command_delay_s {command_delay_s!r} must be within one control '
+                         f'step, 0-{n_physics * dt_s:g} s, low to high')
+    seconds = (np.full(n_steps, lo) if hi == lo else
+               np.random.default_rng(seed).uniform(lo, hi, n_steps))
+    return np.rint(seconds / dt_s).astype(int)
 
 
 def _received(received, t_s, step_s, n_physics):

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from fes_controller.controller import STATUS_OK
-from fes_controller.offline import run_closed_loop, solve_whole_trial
+from fes_controller.offline import _command_delays, run_closed_loop, solve_whole_trial
 
 
 @pytest.fixture(scope='module')
@@ -72,3 +72,52 @@ def test_a_stall_in_stance_is_bridged_by_the_plan_and_not_without(real_gait, sta
     base, planned, held = rms(), rms(0.3), rms(0.0)
     assert np.all(np.abs(planned - base) <= 1.0), (planned, base)
     assert held[1] > base[1] + 3.0, (held, base)
+
+
+def test_a_late_command_path_holds_the_previous_input_that_long(real_gait):
+    np.testing.assert_array_equal(_command_delays(0.004, 3, 0.001, 20, 0), [4, 4, 4])
+    drawn = _command_delays((0.006, 0.015), 500, 0.001, 20, 7)
+    assert drawn.min() >= 6 and drawn.max() <= 15 and len(set(drawn.tolist())) == 10
+    np.testing.assert_array_equal(drawn, _command_delays((0.006, 0.015), 500, 0.001, 20, 7))
+    for bad in (-0.001, 0.021, (0.01, 0.005)):
+        with pytest.raises(ValueError, match='command_delay_s'):
+            _command_delays(bad, 3, 0.001, 20, 0)
+    # No delay is the loop as before; a delay changes what the plant got, not the commands'
+    # count or bounds.
+    plain = run_closed_loop('able_bodied', 'able_bodied', real_gait, duration_s=0.4)
+    same = run_closed_loop('able_bodied', 'able_bodied', real_gait, duration_s=0.4,
+                           command_delay_s=0.0)
+    late = run_closed_loop('able_bodied', 'able_bodied', real_gait, duration_s=0.4,
+                           command_delay_s=0.01)
+    np.testing.assert_array_equal(plain['knee'], same['knee'])
+    assert not np.allclose(plain['knee'], late['knee'])
+    assert late['excitation'].shape == plain['excitation'].shape
+
+
+# The command path across processes on a slow 2-core host: 6-15 ms from a leg state to its
+# stimulation (the loop_latency benchmark's p50 to p99 on the AMD EPYC VM of 2026-12-25), drawn
+# per step. A 300 ms stall from 0.22 s, then the resume: modelled at 5 ms the controller counts
+# on a brake that comes later than it plans, and the knee extends through in terminal stance
+# (past full extension, as across processes: README, "The real-time loop"); modelled at 10 ms
+# (the parameter files) it rarely does. 30 draws each: +3.24 deg knee RMS over the unstalled
+# run by the median, every draw past full extension, against +0.58 deg (19 within 1 deg), two.
+def test_a_stall_needs_the_command_path_modelled_at_its_upper_latency(real_gait):
+    stall = dict(start_s=0.22, duration_s=0.3, plan_hold_max_s=0.3)
+
+    def outcome(modelled_s, seed):
+        runs = [run_closed_loop('able_bodied', 'able_bodied', real_gait, duration_s=1.6,
+                                command_latency_s=modelled_s, command_delay_s=(0.006, 0.015),
+                                seed=seed, stall=st) for st in (None, stall)]
+        t = runs[1]['time_s'] - real_gait.time_s[0]
+        terminal = (t > 0.5) & (t < 0.8)
+        gap = runs[1]['metrics']['rms_knee_deg'] - runs[0]['metrics']['rms_knee_deg']
+        return gap, float(np.degrees(runs[1]['knee'][terminal].min()))
+    seeds = range(8)
+    modelled = [outcome(0.010, seed) for seed in seeds]
+    short = [outcome(0.005, seed) for seed in seeds]
+    # Past full extension after the resume: nearly every draw modelled short, few modelled.
+    assert sum(k < 0.0 for _, k in short) >= 7, short
+    assert sum(k < 0.0 for _, k in modelled) <= 2, modelled
+    # Draw by draw (the same path latencies) the stall costs less with the path modelled.
+    assert sum(m[0] < s[0] for m, s in zip(modelled, short)) >= 7, (modelled, short)
+    assert np.median([g for g, _ in short]) - np.median([g for g, _ in modelled]) >= 1.0
