@@ -154,18 +154,19 @@ def reference_window(msg, horizon_steps, step_s):
 #: was 6.7 deg at 0.5 step, 7.2 at one step and 8.1 at 0.3 step (waiting for the next live
 #: state costs more than taking a queued one 5-10 ms old).
 RESUME_MAX_STATE_AGE_STEPS = 0.5
-#: A warm control step that took longer than this many periods from its start to its command
+#: More than this many control periods without a step is a suspension of the process (or a
+#: step that itself took that long), periods: the queued states are skipped on resuming
+#: (``_backlog``), and a warm step that took longer than this from its start to its command
 #: (the process was stopped or starved during it: a SIGSTOP that lands inside a step) does not
-#: send that command, periods. It answers a leg state that old; sent, the bridge delivered it
-#: as new and began its plan hold again from that old plan's first row. The 300 ms stall
-#: benchmark stops the controller at 0.22 s, next to the step of that instant, and a traced
-#: run (2026-12-25) had the stop land between the step's preview and its solve: the command
-#: for a leg state 300 ms old went out 1.4 ms after SIGCONT. The same three periods as a
-#: suspension (``_control_step``); a solve that long on a loaded machine is that late too.
-#: It did not move the stall figure: in 10 interleaved pairs each (2026-12-25) the stalled knee
-#: RMS was +3.16 deg over the unstalled run with it and +2.19 without by the median, both
-#: spread over 1.5-4 deg; it is kept because such a command must not reach the muscles.
-STALE_STEP_PERIODS = 3.0
+#: send that command. It answers a leg state that old; sent, the bridge delivered it as new and
+#: began its plan hold again from that old plan's first row. The 300 ms stall benchmark stops
+#: the controller at 0.22 s, next to the step of that instant, and a traced run (2026-12-25) had
+#: the stop land between the step's preview and its solve: the command for a leg state 300 ms
+#: old went out 1.4 ms after SIGCONT. Not sending it did not move the stall figure: in 10
+#: interleaved pairs each (2026-12-25) the stalled knee RMS was +3.16 deg over the unstalled
+#: run with it and +2.19 without by the median, both spread over 1.5-4 deg; it is kept because
+#: such a command must not reach the muscles.
+SUSPENSION_PERIODS = 3.0
 
 
 class ControllerNode(Node):
@@ -449,7 +450,7 @@ class ControllerNode(Node):
     def _resuming(self, monotonic_s):
         """Whether the node is resuming from a suspension of its process (see _backlog)."""
         return (self._last_step_s is None
-                or monotonic_s - self._last_step_s > 3.0 * self.period_s
+                or monotonic_s - self._last_step_s > SUSPENSION_PERIODS * self.period_s
                 or monotonic_s < self._resuming_until_s)
 
     def _queued_while_suspended(self, stamp, now):
@@ -616,16 +617,17 @@ class ControllerNode(Node):
             ref is not None and now > ref_deadline)
         backlog = (leg is not None and resuming
                    and self._queued_while_suspended(leg_stamp, self._now_s()))
+        suspension_s = SUSPENSION_PERIODS * self.period_s
         if leg is not None and backlog or (
                 stale and leg is not None and suspended_s > max(self.state_timeout_s,
-                                                                3.0 * self.period_s)):
+                                                                suspension_s)):
             # This process did not run (SIGSTOP, a descheduled VM): its inputs look old only
             # because it did not read them, or are the backlog queued meanwhile (_backlog). The
             # next fresh state starts a step; one period later the rules below apply again.
-            if suspended_s > 3.0 * self.period_s:
+            if suspended_s > suspension_s:
                 self._resuming_until_s = now + self.period_s
                 idle_s = suspended_s - self._last_step_took_s
-                if idle_s > 3.0 * self.period_s:
+                if idle_s > suspension_s:
                     self._log.log('suspended', f'controller did not run for {idle_s:.3f} s: '
                                   'waiting one period for the queued inputs')
                 else:  # its own last step held the executor (a long solve), not a stop
@@ -722,7 +724,7 @@ class ControllerNode(Node):
         warm = not self.core.cold
         step = self.core.step(x, w, r[1:], norms, r[0])
         took_s = time.monotonic() - now
-        if warm and took_s > STALE_STEP_PERIODS * self.period_s:
+        if warm and took_s > suspension_s:
             # Stopped or starved during the step: not sent, as if the step had not run (the
             # receivers go on with the plan sent before it; the next fresh state steps).
             self.core.restore(checkpoint)

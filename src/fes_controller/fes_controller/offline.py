@@ -144,7 +144,8 @@ def run_closed_loop(plant_profile, controller_profile, trajectory, duration_s=No
     delay = _command_delays(command_delay_s, n_steps, plant.dt_s, per, seed)
     held = np.zeros(NU)        # the input in force at the end of the last step
 
-    def advance(u):
+    def advance(u, k):
+        """Advance the plant over control step ``k`` with ``u`` (4, per), come late."""
         nonlocal held
         u = np.array(u, dtype=float)
         u[:, :delay[k]] = held[:, None]
@@ -158,7 +159,7 @@ def run_closed_loop(plant_profile, controller_profile, trajectory, duration_s=No
         x_mech = plant.x_mech
         if stalled[k]:
             missed += 1
-            advance(_received(received, t_k[k], h, per))
+            advance(_received(received, t_k[k], h, per), k)
             continue
         if missed:
             controller.elapse(missed, x_mech, w_h[0], w_h[1],
@@ -179,7 +180,7 @@ def run_closed_loop(plant_profile, controller_profile, trajectory, duration_s=No
             received.command(step.excitation, k, t_k[k])
             if step.plan is not None:
                 received.offer_plan(k, h, len(step.plan), step.plan.ravel())
-        advance(np.repeat(step.excitation[:, None], per, axis=1))
+        advance(np.repeat(step.excitation[:, None], per, axis=1), k)
     wall = time.perf_counter() - wall
     series = {key: np.asarray(value) for key, value in out.items()}
     metrics = compute_metrics(series['time_s'], series['hip_des'], series['hip'],

@@ -246,7 +246,6 @@ def test_a_step_stopped_midway_sends_nothing_and_is_undone(resume):
     def stopped_step(*args, **kwargs):
         node.core.step = step
         seen['stamp'] = node._leg_stamp_s
-        seen['served'] = node._instants.served_s    # already this step's (served first)
         seen['before'] = (node.core.past.copy(), node.core.activation_state.copy(),
                           node.core.plan.copy(), node.core.sent_plan.copy())
         result = step(*args, **kwargs)
