@@ -146,7 +146,8 @@ def spin_events_until_stopped(node, stop, period_s=0.05):
 
 
 def run_node_main(label, make_node, ros_args, *, run=spin_until_stopped, finish=None,
-                  errors=(), interruptible_start=True, freeze_gc=False, realtime=True):
+                  errors=(), interruptible_start=True, freeze_gc=False, realtime=True,
+                  priority_above_loop=0):
     """Run one node as a program's ``main()``: build, run until stopped, shut down; exit code.
 
     rclpy is initialised without its signal handlers (:func:`init_with_stop_request`): SIGINT,
@@ -187,6 +188,9 @@ def run_node_main(label, make_node, ros_args, *, run=spin_until_stopped, finish=
         True: once the node is built, enter the real-time scheduling the parent asked for
         (``FES_LOOP_RT_PRIORITY``, :func:`fes_common.realtime.enter_loop_priority`). False for
         a program outside the loop (the live view).
+    priority_above_loop : int
+        Real-time priorities above the loop's that this process takes (the stimulator bridge:
+        :data:`fes_common.realtime.BRIDGE_ABOVE_LOOP`).
 
     Returns
     -------
@@ -206,7 +210,7 @@ def run_node_main(label, make_node, ros_args, *, run=spin_until_stopped, finish=
         # Set up: now the real-time scheduling a parent asked for (FES_LOOP_RT_PRIORITY,
         # fes_common.realtime.loop_children_priority), not during the start's imports and builds.
         if realtime:
-            enter_loop_priority()
+            enter_loop_priority(above_loop=priority_above_loop)
         run(node, stop)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass

@@ -26,6 +26,16 @@ LOOP_NICENESS = -10
 # timing; real-time scheduling is what control loops on Linux use. The kernel's real-time
 # throttling keeps 5 % of the CPU for other work whatever the loop does.
 LOOP_RT_PRIORITY = 10
+# Priorities above the loop's. The stimulator bridge runs one above it: a command, a stop or a
+# dead-man tick takes a CPU ahead of a solve, a plant step or a recorder callback, so what
+# reaches the stimulator does not wait for the rest of the loop. At the loop's own priority a
+# woken bridge waited behind the process on its CPU (round robin among equals): excitation
+# written -> delivered command written 1.9-4.2 ms by the median of 8 runs (p90 2.2-5.5 ms), one
+# above it 1.1-1.35 ms (p90 1.3-1.8 ms), and the loop's p99 12.3 against 9.9 ms by the median
+# (the AMD EPYC VM of 2026-12-25, interleaved). Its work per command is half a millisecond.
+BRIDGE_ABOVE_LOOP = 1
+# A stimulator emulator answers ahead of the bridge, as a device with its own processor does.
+EMULATOR_ABOVE_LOOP = BRIDGE_ABOVE_LOOP + 1
 
 
 @contextlib.contextmanager
@@ -138,19 +148,26 @@ def asked_loop_priority(environ=None):
     return priority
 
 
-def enter_loop_priority(environ=None, task_dir='/proc/self/task'):
+def enter_loop_priority(environ=None, task_dir='/proc/self/task', above_loop=0):
     """Enter the real-time scheduling the parent asked for, on every thread of this process.
 
-    Called by a loop process once it is set up (``run_node_main``; the emulator takes one
-    above the same :func:`asked_loop_priority`, ``fes_stimulator_bridge.emulator``): with
-    :data:`LOOP_RT_PRIORITY_ENV` set, every thread of the process (the middleware's included;
-    threads started later inherit it from their creator) enters real-time round robin at that
-    priority. Returns the priority entered, or None: not asked, or not possible (a note on
-    stderr naming why; the process then runs on at its niceness).
+    Called by a loop process once it is set up (``run_node_main``; the emulator takes
+    :data:`EMULATOR_ABOVE_LOOP` above the same :func:`asked_loop_priority`,
+    ``fes_stimulator_bridge.emulator``): with :data:`LOOP_RT_PRIORITY_ENV` set, every thread of
+    the process (the middleware's included; threads started later inherit it from their
+    creator) enters real-time round robin at that priority plus ``above_loop`` (the stimulator
+    bridge: :data:`BRIDGE_ABOVE_LOOP`), at most the highest. A process that inherited real-time
+    scheduling instead (started by a benchmark inside :func:`loop_priority`) takes
+    ``above_loop`` above the priority it runs at, or keeps it. Returns the priority entered, or
+    None: not asked, or not possible (a note on stderr naming why; the process then runs on at
+    its niceness).
     """
     priority = asked_loop_priority(environ)
     if priority is None:
-        return None
+        if not above_loop or os.sched_getscheduler(0) not in (os.SCHED_RR, os.SCHED_FIFO):
+            return None
+        priority = os.sched_getparam(0).sched_priority      # inherited
+    priority = min(priority + int(above_loop), os.sched_get_priority_max(os.SCHED_RR))
     try:
         tids = [int(name) for name in os.listdir(task_dir)]
     except OSError as err:

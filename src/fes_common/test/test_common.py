@@ -277,14 +277,14 @@ def test_low_latency_idle_without_a_cpuidle_driver_says_the_cpus_halt(
 # A child reporting its scheduling at its start, then entering the loop's priority with two
 # threads running (the middleware's stand-in) and reporting every thread's scheduling.
 PRIORITY_CHILD = textwrap.dedent("""
-    import os, threading, time
+    import os, sys, threading, time
     from fes_common.realtime import enter_loop_priority
     print('start', os.sched_getscheduler(0), flush=True)
     done = threading.Event()
     threads = [threading.Thread(target=done.wait) for _ in range(2)]
     for t in threads:
         t.start()
-    print('entered', enter_loop_priority(), flush=True)
+    print('entered', enter_loop_priority(above_loop=int(sys.argv[1])), flush=True)
     for tid in sorted(int(n) for n in os.listdir('/proc/self/task')):
         print('thread', os.sched_getscheduler(tid), os.sched_getparam(tid).sched_priority,
               flush=True)
@@ -292,9 +292,10 @@ PRIORITY_CHILD = textwrap.dedent("""
     """)
 
 
-def _priority_child():
-    out = subprocess.run([sys.executable, '-c', PRIORITY_CHILD], env=child_env(), text=True,
-                         capture_output=True, timeout=60, check=True)
+def _priority_child(above_loop=0):
+    out = subprocess.run([sys.executable, '-c', PRIORITY_CHILD, str(above_loop)],
+                         env=child_env(), text=True, capture_output=True, timeout=60,
+                         check=True)
     lines = [line.split() for line in out.stdout.splitlines()]
     return lines, out.stderr
 
@@ -324,6 +325,37 @@ def test_loop_children_start_at_the_default_policy_and_enter_real_time_once_set_
         assert applied is None
         assert lines[1] == ['entered', 'None']
         assert all(t[0] == str(os.SCHED_OTHER) for t in threads)
+
+
+def test_the_bridge_enters_one_above_the_loop_asked_or_inherited():
+    """A process asked to be above the loop (the bridge) takes that many priorities more.
+
+    Asked with ``FES_LOOP_RT_PRIORITY`` (make demo, the system tests, ros2 launch) or, with the
+    variable unset, above the real-time priority it inherited (the benchmarks start the loop
+    inside loop_priority), on every thread. Not asked and not inherited: nothing changes.
+    """
+    with realtime.loop_children_priority(None, 7) as applied:
+        lines, _ = _priority_child(above_loop=realtime.BRIDGE_ABOVE_LOOP)
+    assert lines[0] == ['start', str(os.SCHED_OTHER)]
+    if applied != 'realtime':           # not permitted here: nothing asked, nothing entered
+        assert not realtime._realtime_permitted(8) and lines[1] == ['entered', 'None']
+        return
+    assert lines[1] == ['entered', '8']
+    threads = [line[1:] for line in lines if line[0] == 'thread']
+    assert len(threads) >= 3 and threads == [[str(os.SCHED_RR), '8']] * len(threads)
+    with realtime.loop_priority(None, 7) as applied:     # inherited, no variable
+        assert applied == 'realtime'
+        assert os.environ.get(realtime.LOOP_RT_PRIORITY_ENV) is None
+        lines, _ = _priority_child(above_loop=realtime.BRIDGE_ABOVE_LOOP)
+        kept, _ = _priority_child()
+    assert lines[0] == ['start', str(os.SCHED_RR)] and lines[1] == ['entered', '8']
+    assert all(line[1:] == [str(os.SCHED_RR), '8'] for line in lines if line[0] == 'thread')
+    assert kept[1] == ['entered', 'None']
+    assert all(line[1:] == [str(os.SCHED_RR), '7'] for line in kept if line[0] == 'thread')
+    lines, _ = _priority_child(above_loop=realtime.BRIDGE_ABOVE_LOOP)   # neither
+    assert lines[1] == ['entered', 'None']
+    assert all(line[1] == str(os.SCHED_OTHER) for line in lines if line[0] == 'thread')
+    assert realtime.EMULATOR_ABOVE_LOOP > realtime.BRIDGE_ABOVE_LOOP > 0
 
 
 def test_enter_loop_priority_asks_nothing_without_the_variable_and_names_bad_values(capsys):

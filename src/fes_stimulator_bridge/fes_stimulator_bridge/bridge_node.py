@@ -32,6 +32,7 @@ from fes_msgs.msg import ExcitationPlan, MuscleExcitation, StimulationCommand, S
     StimulatorStatus
 from fes_common import qos, topics
 from fes_common.node_main import run_node_main, spin_events_until_stopped
+from fes_common.realtime import BRIDGE_ABOVE_LOOP
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, SetParametersResult
 import rclpy
 from rclpy.clock import Clock, ClockType
@@ -628,10 +629,14 @@ def main(args=None):
     stop, its acknowledgement and closing the port complete however many signals arrive, and the
     exit status is 0; an unexpected error exits 1 after the same stop. A signal while the bridge
     starts (autostart opens the device) lets the start finish, then the stop is sent.
+    Asked for the loop's real-time priority (``FES_LOOP_RT_PRIORITY``), the bridge takes one
+    above it (:data:`fes_common.realtime.BRIDGE_ABOVE_LOOP`): commands, stops and dead-man
+    ticks do not wait for a CPU behind the controller's solve.
     """
     return run_node_main('stimulator_bridge', lambda: StimulatorBridgeNode(argv=args), args,
                          finish=_send_stop, errors=((Exception, 1),), interruptible_start=False,
-                         run=spin_events_until_stopped, freeze_gc=True)
+                         run=spin_events_until_stopped, freeze_gc=True,
+                         priority_above_loop=BRIDGE_ABOVE_LOOP)
 
 
 def _send_stop(node, stop):

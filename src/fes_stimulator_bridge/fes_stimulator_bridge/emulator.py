@@ -33,7 +33,7 @@ import time
 import tty
 from typing import List, Optional
 
-from fes_common.realtime import asked_loop_priority
+from fes_common.realtime import asked_loop_priority, EMULATOR_ABOVE_LOOP
 
 from fes_stimulator_bridge import sciencemode2 as sm2
 from fes_stimulator_bridge.device import FAULTS, RehaStim2Device
@@ -164,10 +164,10 @@ def raise_priority() -> str:
     A RehaStim2 has its own processor and answers within 100 ms whatever the PC does; an
     emulator sharing a loaded PC with the bridge and the rest of the loop may not be scheduled
     for longer than that, and its late answers then are (correctly) missing-ack faults of the
-    bridge. Round-robin real-time at one above the loop's priority (FES_LOOP_RT_PRIORITY, or an
-    inherited real-time priority), else at the lowest one, if allowed; else nice -10; else
-    unchanged. The emulator sleeps between packets, so this costs the other processes next to
-    nothing.
+    bridge. Round-robin real-time at ``EMULATOR_ABOVE_LOOP`` (two) above the loop's priority
+    (FES_LOOP_RT_PRIORITY, or an inherited real-time priority), one above the bridge's, else at
+    the lowest one, if allowed; else nice -10; else unchanged. The emulator sleeps between
+    packets, so this costs the other processes next to nothing.
 
     Returns
     -------
@@ -179,12 +179,13 @@ def raise_priority() -> str:
         asked = asked_loop_priority()
         if asked is not None:
             # The loop's processes enter real-time at this priority once set up
-            # (fes_common.realtime.loop_children_priority): one above them.
-            priority = min(asked + 1, os.sched_get_priority_max(os.SCHED_RR))
+            # (fes_common.realtime.loop_children_priority), the bridge one above: above both.
+            priority = min(asked + EMULATOR_ABOVE_LOOP, os.sched_get_priority_max(os.SCHED_RR))
         elif os.sched_getscheduler(0) in (os.SCHED_RR, os.SCHED_FIFO):
-            # Inherited (the demo runs the loop at a real-time priority): one above it, or a
-            # busy loop process at the same priority holds a CPU for a whole 100 ms RR slice.
-            priority = min(os.sched_getparam(0).sched_priority + 1,
+            # Inherited (a benchmark runs the loop at a real-time priority): above it and the
+            # bridge, or a busy loop process at the same priority holds a CPU for a whole
+            # 100 ms RR slice.
+            priority = min(os.sched_getparam(0).sched_priority + EMULATOR_ABOVE_LOOP,
                            os.sched_get_priority_max(os.SCHED_RR))
         os.sched_setscheduler(0, os.SCHED_RR, os.sched_param(priority))
         return f'real-time round robin, priority {priority}'

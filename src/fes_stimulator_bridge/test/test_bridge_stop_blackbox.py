@@ -18,6 +18,7 @@ import subprocess
 import time
 
 from fes_common import qos, topics
+from fes_common.realtime import _realtime_permitted, BRIDGE_ABOVE_LOOP, LOOP_RT_PRIORITY_ENV
 from fes_model.profile import load_profile
 from fes_msgs.msg import ExcitationPlan, MuscleExcitation, StimulatorStatus
 from lifecycle_msgs.msg import Transition
@@ -409,6 +410,37 @@ def test_signals_end_the_node_with_the_stop_on_the_device(serial_protocol, bridg
     last_update = max(i for i, c in enumerate(commands) if c == serial_protocol.update)
     assert serial_protocol.stop in commands[last_update:], commands[-5:]
     assert serial_protocol.stopped_by_host(bridge.device)
+    bridge.assert_off_from(time.monotonic())
+
+
+def test_the_bridge_runs_one_above_the_loop_priority_and_still_stops(sciencemode2_protocol,
+                                                                     bridge_process,
+                                                                     monkeypatch):
+    """Asked for the loop's real-time priority, every thread of the bridge takes one above it.
+
+    So a command, a stop or a dead-man tick does not wait for a CPU behind the controller's
+    solve (fes_common.realtime.BRIDGE_ABOVE_LOOP). Where real-time scheduling is not
+    permitted the bridge says so and runs on. Either way SIGINT still ends it with the stop on
+    the device.
+    """
+    monkeypatch.setenv(LOOP_RT_PRIORITY_ENV, '7')
+    bridge = bridge_process(sciencemode2_protocol)
+    bridge.start_stimulating(0.3)
+    pid = bridge.proc.pid
+    threads = []
+    for tid in sorted(int(n) for n in os.listdir(f'/proc/{pid}/task')):
+        try:
+            threads.append((os.sched_getscheduler(tid), os.sched_getparam(tid).sched_priority))
+        except ProcessLookupError:
+            continue                               # a thread that ended meanwhile
+    assert len(threads) >= 3                       # the executor's and the middleware's
+    if _realtime_permitted(7 + BRIDGE_ABOVE_LOOP):
+        assert threads == [(os.SCHED_RR, 7 + BRIDGE_ABOVE_LOOP)] * len(threads), threads
+    else:
+        assert 'cannot enter real-time scheduling' in bridge.output(), bridge.output()
+    rc = bridge.signal(signal.SIGINT)
+    assert rc == 0, bridge.output()
+    assert sciencemode2_protocol.stopped_by_host(bridge.device)
     bridge.assert_off_from(time.monotonic())
 
 

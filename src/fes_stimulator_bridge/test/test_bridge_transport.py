@@ -235,9 +235,9 @@ EMULATOR_PRIORITY_CHILD = ('import os; from fes_stimulator_bridge.emulator impor
                            'print(os.sched_getscheduler(0), os.sched_getparam(0).sched_priority)')
 
 
-@pytest.mark.parametrize('asked,expected', [('10', 11), ('high', 1)])
-def test_emulator_takes_one_above_the_loop_priority_asked(asked, expected):
-    """The emulator answers ahead of the loop: one above ``FES_LOOP_RT_PRIORITY``.
+@pytest.mark.parametrize('asked,expected', [('10', 12), ('high', 1)])
+def test_emulator_takes_two_above_the_loop_priority_asked(asked, expected):
+    """The emulator answers ahead of the loop and the bridge: ``FES_LOOP_RT_PRIORITY`` + 2.
 
     A value that is no priority is named on stderr and ignored (the lowest real-time priority).
     Where real-time scheduling is not permitted the emulator says what it got instead.
