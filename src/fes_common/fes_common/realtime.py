@@ -30,9 +30,10 @@ LOOP_RT_PRIORITY = 10
 # dead-man tick takes a CPU ahead of a solve, a plant step or a recorder callback, so what
 # reaches the stimulator does not wait for the rest of the loop. At the loop's own priority a
 # woken bridge waited behind the process on its CPU (round robin among equals): excitation
-# written -> delivered command written 1.9-4.2 ms by the median of 8 runs (p90 2.2-5.5 ms), one
-# above it 1.1-1.35 ms (p90 1.3-1.8 ms), and the loop's p99 12.3 against 9.9 ms by the median
-# (the AMD EPYC VM of 2026-12-25, interleaved). Its work per command is half a millisecond.
+# written -> delivered command written 1.26 ms by the median of 7 loop benchmark runs
+# (1.02-2.87, p90 1.36-3.47 ms), one above it 0.94 ms (0.79-1.02, p90 1.00-1.23 ms), and the
+# whole loop 4.84 / 8.12 against 3.31 / 6.27 ms p50 / p99 by the median (interleaved, the AMD
+# EPYC VM of 2026-12-25; README). Its work per command is half a millisecond.
 BRIDGE_ABOVE_LOOP = 1
 # A stimulator emulator answers ahead of the bridge, as a device with its own processor does.
 EMULATOR_ABOVE_LOOP = BRIDGE_ABOVE_LOOP + 1
