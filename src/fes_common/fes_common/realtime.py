@@ -149,6 +149,23 @@ def asked_loop_priority(environ=None):
     return priority
 
 
+def priority_above_loop(above_loop, environ=None):
+    """Return the real-time priority ``above_loop`` above the loop's, or None.
+
+    The loop's priority is the one asked (:func:`asked_loop_priority` of ``environ``) or, not
+    asked, the real-time priority this process inherited (a benchmark starts the loop inside
+    :func:`loop_priority`); None when neither. At most the highest round-robin priority. The
+    stimulator bridge (:data:`BRIDGE_ABOVE_LOOP`, :func:`enter_loop_priority`) and the emulator
+    (:data:`EMULATOR_ABOVE_LOOP`) take theirs from here.
+    """
+    priority = asked_loop_priority(environ)
+    if priority is None:
+        if os.sched_getscheduler(0) not in (os.SCHED_RR, os.SCHED_FIFO):
+            return None
+        priority = os.sched_getparam(0).sched_priority      # inherited
+    return min(priority + int(above_loop), os.sched_get_priority_max(os.SCHED_RR))
+
+
 def enter_loop_priority(environ=None, task_dir='/proc/self/task', above_loop=0):
     """Enter the real-time scheduling the parent asked for, on every thread of this process.
 
@@ -163,12 +180,10 @@ def enter_loop_priority(environ=None, task_dir='/proc/self/task', above_loop=0):
     None: not asked, or not possible (a note on stderr naming why; the process then runs on at
     its niceness).
     """
-    priority = asked_loop_priority(environ)
+    priority = (priority_above_loop(above_loop, environ) if above_loop
+                else asked_loop_priority(environ))
     if priority is None:
-        if not above_loop or os.sched_getscheduler(0) not in (os.SCHED_RR, os.SCHED_FIFO):
-            return None
-        priority = os.sched_getparam(0).sched_priority      # inherited
-    priority = min(priority + int(above_loop), os.sched_get_priority_max(os.SCHED_RR))
+        return None
     try:
         tids = [int(name) for name in os.listdir(task_dir)]
     except OSError as err:

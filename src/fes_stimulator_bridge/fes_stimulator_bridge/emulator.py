@@ -33,7 +33,7 @@ import time
 import tty
 from typing import List, Optional
 
-from fes_common.realtime import asked_loop_priority, EMULATOR_ABOVE_LOOP
+from fes_common.realtime import EMULATOR_ABOVE_LOOP, priority_above_loop
 
 from fes_stimulator_bridge import sciencemode2 as sm2
 from fes_stimulator_bridge.device import FAULTS, RehaStim2Device
@@ -175,18 +175,11 @@ def raise_priority() -> str:
         What was obtained, for the log.
     """
     try:
-        priority = 1
-        asked = asked_loop_priority()
-        if asked is not None:
-            # The loop's processes enter real-time at this priority once set up
-            # (fes_common.realtime.loop_children_priority), the bridge one above: above both.
-            priority = min(asked + EMULATOR_ABOVE_LOOP, os.sched_get_priority_max(os.SCHED_RR))
-        elif os.sched_getscheduler(0) in (os.SCHED_RR, os.SCHED_FIFO):
-            # Inherited (a benchmark runs the loop at a real-time priority): above it and the
-            # bridge, or a busy loop process at the same priority holds a CPU for a whole
-            # 100 ms RR slice.
-            priority = min(os.sched_getparam(0).sched_priority + EMULATOR_ABOVE_LOOP,
-                           os.sched_get_priority_max(os.SCHED_RR))
+        # Above the loop's processes (they enter real-time at the asked priority once set up,
+        # fes_common.realtime.loop_children_priority) and the bridge's; or, inherited (a
+        # benchmark runs the loop at a real-time priority), above it, or a busy loop process at
+        # the same priority holds a CPU for a whole 100 ms RR slice. Neither: the lowest.
+        priority = priority_above_loop(EMULATOR_ABOVE_LOOP) or 1
         os.sched_setscheduler(0, os.SCHED_RR, os.sched_param(priority))
         return f'real-time round robin, priority {priority}'
     except (OSError, AttributeError):
